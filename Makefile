@@ -1,0 +1,51 @@
+# pake pipeline as a Makefile DAG. Each stage target is a stamp holding the artifact id; a stage
+# command is a no-op when an artifact with the same id (config + inputs + robot spec) exists, so
+# `make all` redoes only what is stale. Adding a stage is one rule.
+#
+#   make all                  # whole pipeline at PROFILE=local (creates .venv on first use)
+#   make all PROFILE=smoke    # minutes; what CI runs
+#   make test                 # unit and integration tests (slow ones excluded)
+
+PROFILE ?= local
+ARTIFACTS ?= artifacts
+PYTHON ?= python3
+WORKERS ?= 2
+
+VENV := .venv
+BIN := $(VENV)/bin
+PAKE := $(BIN)/pake
+STAMPS := $(ARTIFACTS)/.stamps/$(PROFILE)
+ROBOT := $(wildcard robot_description/*.toml robot_description/*.urdf)
+CORE := $(shell find pake pake_cli stages -name '*.py' 2>/dev/null)
+STAGE := --profile $(PROFILE) --artifacts-dir $(ARTIFACTS)
+
+.PHONY: all dataset test test-slow bench venv clean-venv
+
+all: dataset
+
+venv: $(BIN)/.installed
+
+# torch is pinned to the CPU build (2.13.0); a bare `torch` would pull a multi-GB CUDA build.
+$(BIN)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $@
+
+# ---- stages -------------------------------------------------------------------------------
+dataset: $(STAMPS)/dataset
+$(STAMPS)/dataset: $(BIN)/.installed $(ROBOT) $(CORE)
+	$(PAKE) gen-dataset $(STAGE) --workers $(WORKERS) --stamp $@
+
+# ---- checks -------------------------------------------------------------------------------
+test: $(BIN)/.installed
+	$(BIN)/python -m pytest -q
+
+test-slow: $(BIN)/.installed
+	$(BIN)/python -m pytest -q -m slow
+
+bench: $(BIN)/.installed
+	$(PAKE) bench fk
+
+clean-venv:
+	rm -rf $(VENV)

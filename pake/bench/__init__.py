@@ -1,0 +1,1 @@
+"""Benchmarks (DESIGN.md §6): one measurement side by side with its baseline, in one run."""

@@ -1,0 +1,52 @@
+"""Benchmark output: a rich table for people, exactly one JSON object on stdout with --json."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+
+def machine_info() -> dict:
+    import torch
+
+    info = {
+        "cpus": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+    }
+    try:
+        with open("/proc/cpuinfo") as f:
+            info["cpu_model"] = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "?")
+    except OSError:
+        pass
+    return info
+
+
+def result(name: str, metrics: dict, ratios: dict, targets: dict | None = None) -> dict:
+    out = {"bench": name, "metrics": metrics, "ratios": ratios, "machine": machine_info()}
+    if targets:
+        out["targets"] = targets
+    return out
+
+
+def emit(res: dict, as_json: bool, out: Console, err: Console) -> None:
+    if as_json:
+        print(json.dumps(res))
+        return
+    targets = res.get("targets", {})
+    table = Table(title=f"pake bench {res['bench']}  ({res['machine']['cpus']} CPUs, {res['machine'].get('cpu_model', '')})")
+    for col in ("measure", "value", "target", "met"):
+        table.add_column(col, justify="right" if col != "measure" else "left")
+    for group in ("metrics", "ratios"):
+        for k, v in res[group].items():
+            t = targets.get(k)
+            met = "" if t is None else ("[green]yes[/]" if v >= t else "[red]no[/]")
+            table.add_row(escape(k), f"{v:,.3f}" if isinstance(v, float) and v < 100 else f"{v:,.0f}", "" if t is None else f"≥ {t:,}", met)
+    out.print(table)

@@ -1,0 +1,120 @@
+"""Stage configuration as data: one dataclass tree per stage, profiles, ``--set`` overrides.
+
+A stage's config class holds the ``local`` defaults; each profile is a dict of dotted-key
+overrides on top of them. The resolved config (profile + ``--set``) is what an artifact records
+and what its id hashes (DESIGN.md §2-3).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import typing
+from typing import Any, TypeVar
+
+from pake.errors import PakeError
+
+PROFILES = ("smoke", "local", "paper")
+T = TypeVar("T")
+
+
+def _fields(obj: Any) -> dict[str, dataclasses.Field]:
+    return {f.name: f for f in dataclasses.fields(obj)}
+
+
+def flat_keys(obj: Any, prefix: str = "") -> list[str]:
+    keys = []
+    for name in _fields(obj):
+        value = getattr(obj, name)
+        if dataclasses.is_dataclass(value):
+            keys += flat_keys(value, f"{prefix}{name}.")
+        else:
+            keys.append(f"{prefix}{name}")
+    return keys
+
+
+def _parse_literal(text: str) -> Any:
+    """A ``--set`` value: a TOML literal (1e6, true, [1, 2], "x") or else a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _coerce(value: Any, hint: Any, key: str, source: str) -> Any:
+    origin = typing.get_origin(hint)
+    try:
+        if hint is bool:
+            if isinstance(value, bool):
+                return value
+            raise TypeError
+        if hint is int:
+            if isinstance(value, bool):
+                raise TypeError
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            if isinstance(value, int):
+                return value
+            raise TypeError
+        if hint is float:
+            if isinstance(value, bool):
+                raise TypeError
+            return float(value)
+        if hint is str:
+            return str(value)
+        if origin in (tuple, list):
+            args = typing.get_args(hint)
+            if not isinstance(value, (list, tuple)):
+                raise TypeError
+            if origin is tuple and args and args[-1] is not Ellipsis:
+                if len(args) != len(value):
+                    raise TypeError
+                return tuple(_coerce(v, a, key, source) for v, a in zip(value, args))
+            inner = args[0] if args else Any
+            out = [_coerce(v, inner, key, source) for v in value]
+            return tuple(out) if origin is tuple else out
+        if origin is typing.Literal:
+            if value not in typing.get_args(hint):
+                raise PakeError(f"{source} {key}={value!r}: expected one of {list(typing.get_args(hint))}")
+            return value
+    except (TypeError, ValueError):
+        name = getattr(hint, "__name__", str(hint))
+        raise PakeError(f"{source} {key}={value!r}: expected {name}") from None
+    return value
+
+
+def set_key(cfg: Any, key: str, value: Any, source: str = "--set") -> None:
+    """Set dotted ``key`` on a (nested) dataclass, coercing to the field's type."""
+    parts = key.split(".")
+    obj = cfg
+    for part in parts[:-1]:
+        if not dataclasses.is_dataclass(obj) or part not in _fields(obj):
+            raise PakeError(f"{source} {key}: unknown key (valid: {', '.join(flat_keys(cfg))})")
+        obj = getattr(obj, part)
+    leaf = parts[-1]
+    if not dataclasses.is_dataclass(obj) or leaf not in _fields(obj) or dataclasses.is_dataclass(getattr(obj, leaf)):
+        raise PakeError(f"{source} {key}: unknown key (valid: {', '.join(flat_keys(cfg))})")
+    hint = typing.get_type_hints(type(obj))[leaf]
+    setattr(obj, leaf, _coerce(value, hint, key, source))
+
+
+def resolve(cls: type[T], profiles: dict[str, dict[str, Any]], profile: str, overrides: list[str]) -> T:
+    """Defaults → profile overrides → ``--set key=value`` overrides, validated and typed."""
+    if profile not in PROFILES:
+        raise PakeError(f"--profile {profile!r}: expected one of {list(PROFILES)}")
+    cfg = cls()
+    for key, value in profiles.get(profile, {}).items():
+        set_key(cfg, key, value, source=f"profile {profile}:")
+    for item in overrides:
+        if "=" not in item:
+            raise PakeError(f"--set {item!r}: expected key=value")
+        key, text = item.split("=", 1)
+        set_key(cfg, key.strip(), _parse_literal(text.strip()))
+    validate = getattr(cfg, "validate", None)
+    if callable(validate):
+        validate()
+    return cfg
+
+
+def to_dict(cfg: Any) -> dict:
+    return dataclasses.asdict(cfg)

@@ -1,0 +1,181 @@
+"""The robot spec: the single source of robot facts for every stage (DESIGN.md §4).
+
+A spec is a TOML file next to a URDF. Stages read joint order, nominal pose, gains, limits,
+the EE link and the partial-reference definition from here, never from constants in code.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pake.errors import PakeError
+from pake.robot.urdf import Urdf, UrdfJoint, load_urdf
+
+SPEC_SCHEMA = 1
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_SPEC = "robot_description/aliengo_z1.toml"
+# The torso part of the partial reference (paper Sec. III-B.1): base DoFs relative to H.
+TORSO_REF_NAMES = ("height", "roll", "pitch")
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    path: Path
+    name: str
+    urdf: Urdf
+    base_link: str
+    ee_link: str
+    legs: tuple[str, ...]
+    arm: tuple[str, ...]
+    feet: tuple[str, ...]
+    nominal_legs: np.ndarray
+    nominal_arm: np.ndarray
+    nominal_base_height: float
+    legs_kp: float
+    legs_kd: float
+    arm_kp: np.ndarray
+    arm_kd: np.ndarray
+    arm_gravity_compensation: bool
+    legs_effort: np.ndarray
+    arm_effort: np.ndarray
+    thigh_range: tuple[float, float]
+    ref_names: tuple[str, ...]
+    ref_units: tuple[str, ...]
+    ref_low: np.ndarray
+    ref_high: np.ndarray
+    hash: str
+
+    @property
+    def urdf_path(self) -> Path:
+        return self.urdf.path
+
+    @property
+    def actuated(self) -> tuple[str, ...]:
+        """All actuated joints in actuator order: legs then arm."""
+        return self.legs + self.arm
+
+    @property
+    def ref_arm_joints(self) -> tuple[str, ...]:
+        return self.ref_names[len(TORSO_REF_NAMES):]
+
+    @property
+    def arm_chain(self) -> list[UrdfJoint]:
+        """URDF joints from the base link to the EE link (fixed ones included)."""
+        return self.urdf.path_between(self.base_link, self.ee_link)
+
+    @property
+    def ref_dim(self) -> int:
+        return len(self.ref_names)
+
+
+def resolve_path(path: str | Path) -> Path:
+    """A relative path is looked up in the working directory first, then in the repository."""
+    p = Path(path)
+    if p.is_absolute() or p.exists():
+        return p
+    return REPO_ROOT / p
+
+
+def _get(table: dict, key: str, where: str, path: Path):
+    if key not in table:
+        raise PakeError(f"{path}: missing key {where}{key!r}")
+    return table[key]
+
+
+def _vec(value, n: int, what: str, path: Path) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise PakeError(f"{path}: {what} must be {n} finite numbers, got {value!r}")
+    return arr
+
+
+def load_spec(path: str | Path = DEFAULT_SPEC) -> RobotSpec:
+    """Load and validate a robot spec against its URDF; errors name the file and the key."""
+    path = resolve_path(path)
+    try:
+        raw_bytes = path.read_bytes()
+    except FileNotFoundError as exc:
+        raise PakeError(f"{path}: robot spec not found") from exc
+    try:
+        raw = tomllib.loads(raw_bytes.decode())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise PakeError(f"{path}: robot spec is not valid TOML ({exc})") from exc
+    if raw.get("schema") != SPEC_SCHEMA:
+        raise PakeError(f"{path}: spec schema {raw.get('schema')!r}, expected {SPEC_SCHEMA}")
+
+    urdf_path = path.parent / _get(raw, "urdf", "", path)
+    urdf = load_urdf(urdf_path)
+    joints, nominal, pd, limits, pref = (
+        _get(raw, k, "", path) for k in ("joints", "nominal", "pd", "limits", "partial_reference")
+    )
+    legs = tuple(_get(joints, "legs", "joints.", path))
+    arm = tuple(_get(joints, "arm", "joints.", path))
+    feet = tuple(joints.get("feet", ()))
+    for name in legs + arm:
+        if name not in urdf.joints:
+            raise PakeError(f"{path}: spec names joint {name!r}, which {urdf_path.name} lacks")
+        if not urdf.joints[name].movable:
+            raise PakeError(f"{path}: spec joint {name!r} is {urdf.joints[name].type} in {urdf_path.name}")
+    for link in feet + (raw.get("base_link", ""), raw.get("ee_link", "")):
+        if link not in urdf.link_masses:
+            raise PakeError(f"{path}: spec names link {link!r}, which {urdf_path.name} lacks")
+
+    base_link, ee_link = raw["base_link"], raw["ee_link"]
+    chain_joints = {j.name for j in urdf.path_between(base_link, ee_link) if j.movable}
+    names = tuple(_get(pref, "names", "partial_reference.", path))
+    if names[: len(TORSO_REF_NAMES)] != TORSO_REF_NAMES:
+        raise PakeError(f"{path}: partial_reference.names must start with {list(TORSO_REF_NAMES)}")
+    ref_arm = names[len(TORSO_REF_NAMES):]
+    if set(ref_arm) != chain_joints:
+        raise PakeError(
+            f"{path}: partial_reference arm joints {list(ref_arm)} differ from the movable joints "
+            f"between {base_link!r} and {ee_link!r} ({sorted(chain_joints)})"
+        )
+    ranges = _get(pref, "ranges", "partial_reference.", path)
+    low, high = [], []
+    for name in names:
+        if name in TORSO_REF_NAMES:
+            lo, hi = _vec(_get(ranges, name, "partial_reference.ranges.", path), 2, f"range of {name}", path)
+        else:
+            j = urdf.joints[name]
+            lo, hi = ranges.get(name, (j.lower, j.upper))
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise PakeError(f"{path}: partial reference {name!r} needs a finite range lo < hi, got ({lo}, {hi})")
+        low.append(lo)
+        high.append(hi)
+    units = tuple(pref.get("units", ["m", "rad", "rad"] + ["rad"] * len(ref_arm)))
+
+    digest = hashlib.sha256(raw_bytes + b"\0" + urdf_path.read_bytes()).hexdigest()
+    nl, na = len(legs), len(arm)
+    return RobotSpec(
+        path=path,
+        name=_get(raw, "name", "", path),
+        urdf=urdf,
+        base_link=base_link,
+        ee_link=ee_link,
+        legs=legs,
+        arm=arm,
+        feet=feet,
+        nominal_legs=_vec(_get(nominal, "legs", "nominal.", path), nl, "nominal.legs", path),
+        nominal_arm=_vec(_get(nominal, "arm", "nominal.", path), na, "nominal.arm", path),
+        nominal_base_height=float(_get(nominal, "base_height", "nominal.", path)),
+        legs_kp=float(_get(pd, "legs_kp", "pd.", path)),
+        legs_kd=float(_get(pd, "legs_kd", "pd.", path)),
+        arm_kp=_vec(_get(pd, "arm_kp", "pd.", path), na, "pd.arm_kp", path),
+        arm_kd=_vec(_get(pd, "arm_kd", "pd.", path), na, "pd.arm_kd", path),
+        arm_gravity_compensation=bool(pd.get("arm_gravity_compensation", False)),
+        legs_effort=_vec(_get(limits, "legs_effort", "limits.", path), nl, "limits.legs_effort", path),
+        arm_effort=_vec(_get(limits, "arm_effort", "limits.", path), na, "limits.arm_effort", path),
+        thigh_range=tuple(_vec(limits.get("thigh_range", (-math.pi, math.pi)), 2, "limits.thigh_range", path)),
+        ref_names=names,
+        ref_units=units,
+        ref_low=np.asarray(low, dtype=np.float64),
+        ref_high=np.asarray(high, dtype=np.float64),
+        hash=digest,
+    )

@@ -1,0 +1,116 @@
+"""Load the robot into a PyBullet client, ready for explicit torque control.
+
+Loading choices (robot.md §2):
+- ``URDF_USE_INERTIA_FROM_FILE`` (else PyBullet recomputes inertia from the collision shapes)
+  and ``URDF_USE_IMPLICIT_CYLINDER`` (true cylinders, not convex hulls); fixed links are NOT
+  merged, so the toes, ``gripperStator`` and the EE link ``gripperMover`` keep their own ids.
+- PyBullet joint damping is zeroed on every joint (the Z1 URDF's ``damping`` 1.0 / 2.0 would
+  otherwise fight the explicit PD; any damping wanted belongs in the PD law's kd).
+- Link linear/angular damping is zeroed too (PyBullet's default 0.04 is an artificial drag on
+  every link; dissipation comes only from the PD kd and the contacts).
+- The default velocity motors are switched off (VELOCITY_CONTROL, force 0), so torques sent
+  with TORQUE_CONTROL act alone. Those torques last one ``stepSimulation``: re-send each step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import pybullet as p
+
+LOAD_FLAGS = p.URDF_USE_INERTIA_FROM_FILE | p.URDF_USE_IMPLICIT_CYLINDER
+
+
+@dataclass
+class BulletRobot:
+    client_id: int
+    body_id: int
+    fixed_base: bool
+    joints: dict[str, int]  # every joint (fixed ones included) -> PyBullet joint index
+    links: dict[str, int]  # every link -> PyBullet link index (the base link is -1)
+    movable: list[str]  # non-fixed joints in PyBullet order (= the URDF order)
+
+    def joint_indices(self, names: Sequence[str]) -> list[int]:
+        return [self.joints[n] for n in names]
+
+    def link_index(self, name: str) -> int:
+        return self.links[name]
+
+    def base_link_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World pose (xyz, xyzw quaternion) of the base LINK frame (the URDF ``trunk`` frame).
+
+        ``getBasePositionAndOrientation`` reports the base's inertial (CoM, principal-axes) frame.
+        """
+        cid = self.client_id
+        pos, orn = p.getBasePositionAndOrientation(self.body_id, physicsClientId=cid)
+        local_pos, local_orn = p.getDynamicsInfo(self.body_id, -1, physicsClientId=cid)[3:5]
+        inv_pos, inv_orn = p.invertTransform(local_pos, local_orn, physicsClientId=cid)
+        pos, orn = p.multiplyTransforms(pos, orn, inv_pos, inv_orn, physicsClientId=cid)
+        return np.array(pos), np.array(orn)
+
+    def joint_states(self, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+        """Positions and velocities of the named joints."""
+        states = p.getJointStates(self.body_id, self.joint_indices(names), physicsClientId=self.client_id)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    def apply_torques(self, names: Sequence[str], tau: np.ndarray) -> None:
+        """TORQUE_CONTROL for one physics step (PyBullet does not clip to the URDF effort)."""
+        p.setJointMotorControlArray(self.body_id, self.joint_indices(names), p.TORQUE_CONTROL,
+                                    forces=[float(t) for t in tau], physicsClientId=self.client_id)
+
+    def gravity_torques(self, names: Sequence[str]) -> np.ndarray:
+        """Joint torques that hold the current configuration against gravity.
+
+        Inverse dynamics with zero joint velocities and accelerations (and, for a floating
+        base, zero base acceleration at the current base pose; PyBullet then wants the full
+        7 + n position and 6 + n velocity vectors). Exact gravity compensation for the arm:
+        its torques do not depend on how the base is held, only on the base orientation.
+        With a fixed base PyBullet ignores the base orientation, so keep it upright there.
+        """
+        q, _ = self.joint_states(self.movable)
+        pos = list(q)
+        n_dof = len(q)
+        if not self.fixed_base:  # the base pose here is the trunk's inertial frame, as ID expects
+            base_pos, base_orn = p.getBasePositionAndOrientation(self.body_id, physicsClientId=self.client_id)
+            pos = list(base_pos) + list(base_orn) + pos
+            n_dof += 6
+        zeros = [0.0] * n_dof
+        tau = p.calculateInverseDynamics(self.body_id, pos, zeros, zeros, physicsClientId=self.client_id)
+        tau_joints = dict(zip(self.movable, tau[n_dof - len(q):]))
+        return np.array([tau_joints[n] for n in names])
+
+
+def load_robot(client_id: int, urdf_path: str | Path, base_pos: Sequence[float] = (0.0, 0.0, 0.0),
+               base_orn: Sequence[float] = (0.0, 0.0, 0.0, 1.0), fixed_base: bool = False) -> BulletRobot:
+    """Load the URDF with the base link frame at ``base_pos`` / ``base_orn`` (xyzw quaternion)."""
+    body = p.loadURDF(str(urdf_path), list(base_pos), list(base_orn), useFixedBase=fixed_base,
+                      flags=LOAD_FLAGS, physicsClientId=client_id)
+    joints: dict[str, int] = {}
+    links = {p.getBodyInfo(body, physicsClientId=client_id)[0].decode(): -1}
+    movable: list[str] = []
+    for i in range(p.getNumJoints(body, physicsClientId=client_id)):
+        info = p.getJointInfo(body, i, physicsClientId=client_id)
+        name, kind, link = info[1].decode(), info[2], info[12].decode()
+        joints[name], links[link] = i, i
+        if kind != p.JOINT_FIXED:
+            movable.append(name)
+    for i in links.values():
+        p.changeDynamics(body, i, jointDamping=0.0, linearDamping=0.0, angularDamping=0.0,
+                         physicsClientId=client_id)
+    p.setJointMotorControlArray(body, [joints[n] for n in movable], p.VELOCITY_CONTROL,
+                                forces=[0.0] * len(movable), physicsClientId=client_id)
+    return BulletRobot(client_id, body, fixed_base, joints, links, movable)
+
+
+def pd_torque(q: np.ndarray, qd: np.ndarray, q_target: np.ndarray, kp: np.ndarray | float,
+              kd: np.ndarray | float, effort_limit: np.ndarray | float,
+              tau_ff: np.ndarray | None = None) -> np.ndarray:
+    """Explicit PD torque ``kp (q_target - q) - kd qd + tau_ff``, clipped to ±``effort_limit``."""
+    tau = np.asarray(kp) * (np.asarray(q_target) - np.asarray(q)) - np.asarray(kd) * np.asarray(qd)
+    if tau_ff is not None:
+        tau = tau + np.asarray(tau_ff)
+    limit = np.asarray(effort_limit)
+    return np.clip(tau, -limit, limit)

@@ -1,0 +1,1 @@
+"""The ``pake`` command line (typer)."""

@@ -1,0 +1,1 @@
+"""Pipeline stages: each wires building blocks from ``pake`` into one artifact-producing step."""

@@ -1,0 +1,121 @@
+"""What every stage shares: resolving its config and id, the up-to-date check, a log file in
+the artifact, rich progress and the closing summary table."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from pake.artifacts import Artifact, ArtifactBuilder, ArtifactStore, artifact_id
+from pake.config import resolve, to_dict
+from pake.robot import RobotSpec, load_spec
+
+LOG_FILE = "log.txt"
+
+
+@dataclass
+class StageOptions:
+    """The options every stage command takes (see ``pake <stage> --help``)."""
+
+    profile: str = "local"
+    artifacts_dir: Path = Path("artifacts")
+    seed: int | None = None
+    overrides: list[str] = field(default_factory=list)
+    force: bool = False
+    console: Console = field(default_factory=lambda: Console(stderr=True))
+
+
+def resolve_config(cls: type, profiles: dict, opts: StageOptions) -> Any:
+    overrides = list(opts.overrides)
+    if opts.seed is not None:
+        overrides.insert(0, f"seed={opts.seed}")
+    return resolve(cls, profiles, opts.profile, overrides)
+
+
+def robot_record(spec: RobotSpec) -> dict:
+    return {"name": spec.name, "hash": spec.hash, "spec": str(spec.path.name), "urdf": spec.urdf_path.name}
+
+
+class StageRun:
+    """One run of a stage producing ``kind/<id>``: up-to-date check, building, logging."""
+
+    def __init__(self, kind: str, config: Any, opts: StageOptions, inputs: dict[str, Artifact] | None = None):
+        self.kind, self.config, self.opts = kind, config, opts
+        self.console = opts.console
+        self.inputs = inputs or {}
+        self.config_dict = to_dict(config)
+        self.spec = load_spec(self.config_dict["robot"])
+        self.store = ArtifactStore(opts.artifacts_dir)
+        self.id = artifact_id(opts.profile, self.config_dict, {k: a.id for k, a in self.inputs.items()}, self.spec.hash)
+        self.builder: ArtifactBuilder | None = None
+        self.t0 = time.perf_counter()
+
+    def existing(self) -> Artifact | None:
+        """The finished artifact if it is already built and ``--force`` was not given."""
+        return None if self.opts.force else self.store.find(self.kind, self.id)
+
+    def begin(self, resume: bool = True) -> ArtifactBuilder:
+        self.builder = self.store.begin(self.kind, self.id, fresh=self.opts.force or not resume)
+        self.log(f"{self.kind} {self.id}: building in {self.builder.dir}")
+        return self.builder
+
+    def log(self, message: str, echo: bool = True) -> None:
+        if echo:
+            self.console.print(message)
+        if self.builder is not None:
+            stamp = _dt.datetime.now().isoformat(timespec="seconds")
+            with open(self.builder.dir / LOG_FILE, "a") as f:
+                f.write(f"{stamp} {message}\n")
+
+    def progress(self) -> Progress:
+        return Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]}"),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=self.console,
+            transient=False,
+        )
+
+    def commit(self, metrics: dict, known_hashes: dict[str, str] | None = None) -> Artifact:
+        assert self.builder is not None
+        self.log(f"committing {self.kind} {self.id}")
+        art = self.builder.commit(
+            config=self.config_dict,
+            inputs=self.inputs,
+            robot=robot_record(self.spec),
+            metrics=metrics,
+            known_hashes=known_hashes,
+        )
+        return art
+
+    @property
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+
+def summary_table(title: str, rows: dict[str, Any]) -> Table:
+    table = Table(title=title, show_header=True, header_style="bold")
+    table.add_column("item")
+    table.add_column("value", overflow="fold")
+    for key, value in rows.items():
+        table.add_row(escape(key), escape(value if isinstance(value, str) else format_value(value)))
+    return table
+
+
+def format_value(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:,.4g}" if abs(v) < 1e4 else f"{v:,.0f}"
+    if isinstance(v, int):
+        return f"{v:,}"
+    return str(v)
