@@ -19,7 +19,7 @@ ROBOT := $(wildcard robot_description/*.toml robot_description/*.urdf)
 CORE := $(shell find pake pake_cli stages -name '*.py' 2>/dev/null)
 STAGE := --profile $(PROFILE) --artifacts-dir $(ARTIFACTS)
 
-.PHONY: all dataset test test-slow bench venv clean-venv
+.PHONY: all dataset test test-slow lint bench venv clean-venv
 
 all: dataset
 
@@ -38,6 +38,10 @@ $(STAMPS)/dataset: $(BIN)/.installed $(ROBOT) $(CORE)
 	$(PAKE) gen-dataset $(STAGE) --workers $(WORKERS) --stamp $@
 
 # ---- checks -------------------------------------------------------------------------------
+lint: $(BIN)/.installed
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q
 

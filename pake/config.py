@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
+import types
 import typing
 from typing import Any, TypeVar
 
@@ -43,6 +44,17 @@ def _parse_literal(text: str) -> Any:
 
 def _coerce(value: Any, hint: Any, key: str, source: str) -> Any:
     origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):  # e.g. ``int | None``: "none" selects None
+        args = typing.get_args(hint)
+        if type(None) in args and (value is None or (isinstance(value, str) and value.lower() in ("none", "null"))):
+            return None
+        errors = []
+        for arg in (a for a in args if a is not type(None)):
+            try:
+                return _coerce(value, arg, key, source)
+            except PakeError as exc:
+                errors.append(exc)
+        raise errors[-1]
     try:
         if hint is bool:
             if isinstance(value, bool):

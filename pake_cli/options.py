@@ -11,13 +11,18 @@ import typer
 from stages.common import StageOptions
 
 Profile = Annotated[
-    str, typer.Option("--profile", "-p", help="Size profile: smoke (CI, minutes), local (this machine), paper (GPU sizes).")
+    str,
+    typer.Option("--profile", "-p", help="Size profile: smoke (CI, minutes), local (this machine), paper (GPU sizes)."),
 ]
 ArtifactsDir = Annotated[
     Optional[Path],
-    typer.Option("--artifacts-dir", help="Artifact root [default: $PAKE_ARTIFACTS or ./artifacts].", show_default=False),
+    typer.Option(
+        "--artifacts-dir", help="Artifact root [default: $PAKE_ARTIFACTS or ./artifacts].", show_default=False
+    ),
 ]
-Seed = Annotated[Optional[int], typer.Option("--seed", help="The one seed for all randomness (part of the artifact id).")]
+Seed = Annotated[
+    Optional[int], typer.Option("--seed", help="The one seed for all randomness (part of the artifact id).")
+]
 Set = Annotated[
     Optional[list[str]],
     typer.Option("--set", help="Override a config value, e.g. --set n_pairs=1000000 (repeatable; part of the id)."),
@@ -32,9 +37,15 @@ def artifacts_root(path: Optional[Path]) -> Path:
     return path if path is not None else Path(os.environ.get("PAKE_ARTIFACTS", "artifacts"))
 
 
-def stage_options(profile: str, artifacts_dir: Optional[Path], seed: Optional[int], overrides, force: bool) -> StageOptions:
+def stage_options(
+    profile: str, artifacts_dir: Optional[Path], seed: Optional[int], overrides, force: bool
+) -> StageOptions:
     return StageOptions(
-        profile=profile, artifacts_dir=artifacts_root(artifacts_dir), seed=seed, overrides=list(overrides or []), force=force
+        profile=profile,
+        artifacts_dir=artifacts_root(artifacts_dir),
+        seed=seed,
+        overrides=list(overrides or []),
+        force=force,
     )
 
 

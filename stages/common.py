@@ -62,8 +62,10 @@ class StageRun:
         """The finished artifact if it is already built and ``--force`` was not given."""
         return None if self.opts.force else self.store.find(self.kind, self.id)
 
-    def begin(self, resume: bool = True) -> ArtifactBuilder:
-        self.builder = self.store.begin(self.kind, self.id, fresh=self.opts.force or not resume)
+    def begin(self, fresh: bool | None = None) -> ArtifactBuilder:
+        """Open the partial directory; ``fresh`` (default: ``--force``) discards earlier work."""
+        fresh = self.opts.force if fresh is None else fresh
+        self.builder = self.store.begin(self.kind, self.id, fresh=fresh)
         self.log(f"{self.kind} {self.id}: building in {self.builder.dir}")
         return self.builder
 

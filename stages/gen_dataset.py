@@ -9,6 +9,7 @@ and marked complete one by one, so an interrupted run resumes where it stopped.
 from __future__ import annotations
 
 import multiprocessing as mp
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,8 +39,10 @@ class DatasetConfig:
     def validate(self) -> None:
         if self.n_pairs <= 0:
             raise PakeError(f"n_pairs={self.n_pairs}: expected a positive number of pairs")
-        if self.shard_size <= 0 or self.fk_batch <= 0:
-            raise PakeError("shard_size and fk_batch must be positive")
+        if self.shard_size <= 0:
+            raise PakeError(f"shard_size={self.shard_size}: expected a positive number of rows")
+        if self.fk_batch <= 0:
+            raise PakeError(f"fk_batch={self.fk_batch}: expected a positive number of rows")
 
 
 PROFILES = {
@@ -106,6 +109,13 @@ def _make_shard(job: tuple[Path, DatasetConfig, int]) -> tuple[int, dict]:
 
 
 # ---- orchestration ------------------------------------------------------------------------
+def _context() -> mp.context.BaseContext:
+    """fork on Linux: workers start at once with torch already imported (a spawned worker spends
+    ~1.3 s importing, a sizeable part of a local-profile run). Workers run torch single-threaded,
+    and zarr resets its IO loop after a fork, so forking is safe here."""
+    return mp.get_context("fork" if sys.platform == "linux" else "spawn")
+
+
 def store_attrs(cfg: DatasetConfig, spec) -> dict:
     return {
         "description": "PAKE partial kinematic dataset: partial references and EE poses in the heading frame",
@@ -134,17 +144,20 @@ def run(opts: StageOptions, workers: int = 1, shard: str | None = None) -> Artif
     stage = StageRun(KIND, cfg, opts)
     plan = ds.ShardPlan(cfg.n_pairs, cfg.shard_size)
     if part and part[1] > plan.n_shards:
-        raise PakeError(f"--shard {shard}: the dataset has only {plan.n_shards} shards, so n must be <= {plan.n_shards}")
+        raise PakeError(
+            f"--shard {shard}: the dataset has only {plan.n_shards} shards, so n must be <= {plan.n_shards}"
+        )
     if (done := stage.existing()) is not None:
         stage.console.print(f"[green]dataset {stage.id} is up to date[/] ({done.path}); --force rebuilds it")
         return done
 
-    builder = stage.begin(resume=True)
+    # --force with --shard redoes only this part's shards: other parts may be running elsewhere.
+    builder = stage.begin(fresh=opts.force and part is None)
     root = builder.dir
-    if not (root / ds.ZARR_DIR / "zarr.json").exists():
-        ds.create_store(root, plan, store_attrs(cfg, stage.spec))
+    ds.ensure_store(root, plan, store_attrs(cfg, stage.spec))
     wanted = [s for s in range(plan.n_shards) if part is None or s % part[1] == part[0]]
-    markers = {s: m for s in wanted if (m := ds.read_marker(root, s, check_hashes=True)) is not None}
+    redo = opts.force and part is not None
+    markers = {s: m for s in wanted if not redo and (m := ds.read_marker(root, s, check_hashes=True)) is not None}
     todo = [s for s in wanted if s not in markers]
     if markers:
         stage.log(f"resuming: {len(markers)} of {len(wanted)} shards already complete")
@@ -158,12 +171,13 @@ def run(opts: StageOptions, workers: int = 1, shard: str | None = None) -> Artif
     done_rows = 0
     with stage.progress() as progress:
         task = progress.add_task("gen-dataset", total=len(todo), rate="")
+        threads = torch.get_num_threads()
         if workers == 1 or len(todo) <= 1:
             _worker_init()
             results = map(_make_shard, jobs)
             pool = None
         else:
-            pool = mp.get_context("spawn").Pool(min(workers, len(todo)), initializer=_worker_init)
+            pool = _context().Pool(min(workers, len(todo)), initializer=_worker_init)
             results = pool.imap_unordered(_make_shard, jobs)
         try:
             for s, marker in results:
@@ -172,6 +186,7 @@ def run(opts: StageOptions, workers: int = 1, shard: str | None = None) -> Artif
                 rate = done_rows / max(time.perf_counter() - t0, 1e-9)
                 progress.update(task, advance=1, rate=f"{rate / 1e6:.2f} M pairs/s")
         finally:
+            torch.set_num_threads(threads)
             if pool is not None:
                 pool.terminate()
                 pool.join()

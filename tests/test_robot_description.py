@@ -27,13 +27,19 @@ PD, LIMITS = SPEC["pd"], SPEC["limits"]
 TOTAL_MASS = 25.859  # 20.638 Aliengo + 4.4187 arm + 0.80225 gripper (robot.md)
 DT = 1.0 / 500.0
 
-EXPECTED_MOVABLE = [f"{leg}_{part}_joint" for leg in ("FR", "FL", "RR", "RL")
-                    for part in ("hip", "upper", "lower")] + [f"joint{i}" for i in range(1, 7)]
+EXPECTED_MOVABLE = [f"{leg}_{part}_joint" for leg in ("FR", "FL", "RR", "RL") for part in ("hip", "upper", "lower")] + [
+    f"joint{i}" for i in range(1, 7)
+]
 # robot.md §3.2: frame origins at q = 0 in the trunk frame (arm mounted at (0.2535, 0, 0.056)).
 FRAMES_AT_ZERO = {
-    "link00": (0.2535, 0.0, 0.056), "link01": (0.2535, 0.0, 0.1145), "link02": (0.2535, 0.0, 0.1595),
-    "link03": (-0.0965, 0.0, 0.1595), "link04": (0.1215, 0.0, 0.2165), "link05": (0.1915, 0.0, 0.2165),
-    "link06": (0.2407, 0.0, 0.2165), "gripperStator": (0.2917, 0.0, 0.2165),
+    "link00": (0.2535, 0.0, 0.056),
+    "link01": (0.2535, 0.0, 0.1145),
+    "link02": (0.2535, 0.0, 0.1595),
+    "link03": (-0.0965, 0.0, 0.1595),
+    "link04": (0.1215, 0.0, 0.2165),
+    "link05": (0.1915, 0.0, 0.2165),
+    "link06": (0.2407, 0.0, 0.2165),
+    "gripperStator": (0.2917, 0.0, 0.2165),
     "gripperMover": (0.3407, 0.0, 0.2165),
 }
 
@@ -147,8 +153,9 @@ def test_arm_frames_at_zero(client):
     """PyBullet FK, fixed base at identity, q = 0: every arm frame of robot.md §3.2, EE included."""
     robot = load_robot(client, URDF, (0, 0, 0), (0, 0, 0, 1), fixed_base=True)
     for link, expected in FRAMES_AT_ZERO.items():
-        state = p.getLinkState(robot.body_id, robot.link_index(link), computeForwardKinematics=True,
-                               physicsClientId=client)
+        state = p.getLinkState(
+            robot.body_id, robot.link_index(link), computeForwardKinematics=True, physicsClientId=client
+        )
         np.testing.assert_allclose(state[4], expected, atol=1e-6, err_msg=link)
         np.testing.assert_allclose(state[5], (0, 0, 0, 1), atol=1e-9, err_msg=link)
 
@@ -164,8 +171,11 @@ def test_centres_of_mass(client):
         for link in links:
             i = robot.link_index(link)
             masses.append(p.getDynamicsInfo(robot.body_id, i, physicsClientId=client)[0])
-            points.append(p.getBasePositionAndOrientation(robot.body_id, physicsClientId=client)[0] if i < 0 else
-                          p.getLinkState(robot.body_id, i, computeForwardKinematics=True, physicsClientId=client)[0])
+            points.append(
+                p.getBasePositionAndOrientation(robot.body_id, physicsClientId=client)[0]
+                if i < 0
+                else p.getLinkState(robot.body_id, i, computeForwardKinematics=True, physicsClientId=client)[0]
+            )
         return np.average(np.array(points), axis=0, weights=masses)
 
     arm_links = [f"link0{i}" for i in range(7)] + ["gripperStator", "gripperMover"]
@@ -191,8 +201,10 @@ def test_standing_at_nominal_pose(client):
     height = SPEC["nominal"]["base_height"]
     robot = load_robot(client, URDF, (0, 0, height), (0, 0, 0, 1))
     set_joints(robot, LEGS + ARM, np.r_[Q_LEGS, Q_ARM])
-    feet_z = [p.getLinkState(robot.body_id, robot.link_index(f), computeForwardKinematics=True,
-                             physicsClientId=client)[4][2] for f in SPEC["joints"]["feet"]]
+    feet_z = [
+        p.getLinkState(robot.body_id, robot.link_index(f), computeForwardKinematics=True, physicsClientId=client)[4][2]
+        for f in SPEC["joints"]["feet"]
+    ]
     np.testing.assert_allclose(feet_z, 0.0265, atol=1e-3)  # feet touch the ground (toe r 0.0265)
 
     sinks, tilts = [], []
@@ -202,7 +214,7 @@ def test_standing_at_nominal_pose(client):
         up = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)[:, 2]
         sinks.append(height - pos[2])
         tilts.append(math.acos(min(1.0, up[2])))
-    settled = float(np.mean(sinks[-int(0.5 / DT):]))
+    settled = float(np.mean(sinks[-int(0.5 / DT) :]))
     assert settled < 0.02, f"settled sink {settled:.4f} m"
     assert max(sinks) < 0.03, f"peak sink {max(sinks):.4f} m"
     assert max(tilts) < 0.1, f"tilt {max(tilts):.3f} rad"
@@ -224,8 +236,7 @@ def test_arm_step_response(client, joint):
         pd_step(robot, Q_LEGS, target)
         trace.append(robot.joint_states([joint])[0][0])
     progress = (np.array(trace) - Q_ARM[k]) / step  # 0 → 1
-    after = np.abs(np.array(trace[int(0.2 / DT) - 1:]) - target[k])
+    after = np.abs(np.array(trace[int(0.2 / DT) - 1 :]) - target[k])
     assert after.max() < 0.03, f"{joint}: error {after.max():.4f} rad after 0.2 s"
     assert progress.max() - 1.0 < 0.5, f"{joint}: overshoot {100 * (progress.max() - 1):.0f} %"
     assert abs(robot.joint_states([joint])[1][0]) < 0.05, f"{joint} still moving"
-

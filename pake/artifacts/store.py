@@ -13,10 +13,11 @@ import json
 import os
 import shutil
 import subprocess
+from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from pake.errors import PakeError
 
@@ -67,9 +68,7 @@ def code_version() -> str:
 
 
 def _list_files(root: Path) -> list[str]:
-    return sorted(
-        str(p.relative_to(root)) for p in root.rglob("*") if p.is_file() and p.name != MANIFEST
-    )
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file() and p.name != MANIFEST)
 
 
 @dataclass(frozen=True)
@@ -126,6 +125,8 @@ def read_manifest(path: Path) -> dict:
         manifest = json.loads(mpath.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise PakeError(f"artifact {path}: corrupted {MANIFEST} ({exc})") from exc
+    if not isinstance(manifest, dict):
+        raise PakeError(f"artifact {path}: corrupted {MANIFEST} (not a JSON object)")
     missing = {"schema", "kind", "id", "files", "config", "inputs", "robot"} - set(manifest)
     if missing:
         raise PakeError(f"artifact {path}: {MANIFEST} lacks {sorted(missing)}")
@@ -159,8 +160,12 @@ class ArtifactStore:
         if (self.root / ref).is_dir():
             return self.root / ref
         hits = [d for d in self.root.glob(f"*/{ref}") if d.is_dir()] if self.root.is_dir() else []
+        # Directories that merely share the id (reports/<id>, leftovers) must not shadow an artifact.
+        with_manifest = [h for h in hits if (h / MANIFEST).is_file()]
+        hits = with_manifest or hits
         if kind:
-            hits = [h for h in hits if h.parent.name == kind]
+            # A lone artifact of another kind is returned anyway, so that load() names the mismatch.
+            hits = [h for h in hits if h.parent.name == kind] or (with_manifest if len(with_manifest) == 1 else [])
         if len(hits) == 1:
             return hits[0]
         if len(hits) > 1:
@@ -198,10 +203,25 @@ class ArtifactStore:
                         continue
         return arts
 
+    def unreadable(self) -> list[str]:
+        """Why each directory whose ``manifest.json`` exists but is rejected is not an artifact.
+
+        :meth:`list` skips them (they are not artifacts), but one that was committed and then
+        damaged must not let ``pake artifacts verify`` pass."""
+        problems = []
+        if self.root.is_dir():
+            for m in sorted(self.root.glob(f"*/*/{MANIFEST}")):
+                if not m.parent.name.startswith("."):
+                    try:
+                        read_manifest(m.parent)
+                    except PakeError as exc:
+                        problems.append(str(exc))
+        return problems
+
     def partial_dir(self, kind: str, art_id: str) -> Path:
         return self.root / kind / f"{PARTIAL_PREFIX}{art_id}"
 
-    def begin(self, kind: str, art_id: str, fresh: bool = False) -> "ArtifactBuilder":
+    def begin(self, kind: str, art_id: str, fresh: bool = False) -> ArtifactBuilder:
         """Start (or, unless ``fresh``, resume) building ``kind/art_id`` in its partial directory."""
         tmp = self.partial_dir(kind, art_id)
         if fresh and tmp.exists():
@@ -238,7 +258,7 @@ class ArtifactBuilder:
             "schema": SCHEMA_VERSION,
             "kind": self.kind,
             "id": self.id,
-            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             "code_version": code_version(),
             "config": config,
             "inputs": {k: {"kind": a.kind, "id": a.id, "content_hash": a.content_hash} for k, a in inputs.items()},

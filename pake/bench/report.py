@@ -41,12 +41,19 @@ def emit(res: dict, as_json: bool, out: Console, err: Console) -> None:
         print(json.dumps(res))
         return
     targets = res.get("targets", {})
-    table = Table(title=f"pake bench {res['bench']}  ({res['machine']['cpus']} CPUs, {res['machine'].get('cpu_model', '')})")
+    table = Table(
+        title=f"pake bench {res['bench']}  ({res['machine']['cpus']} CPUs, {res['machine'].get('cpu_model', '')})"
+    )
     for col in ("measure", "value", "target", "met"):
         table.add_column(col, justify="right" if col != "measure" else "left")
     for group in ("metrics", "ratios"):
         for k, v in res[group].items():
             t = targets.get(k)
             met = "" if t is None else ("[green]yes[/]" if v >= t else "[red]no[/]")
-            table.add_row(escape(k), f"{v:,.3f}" if isinstance(v, float) and v < 100 else f"{v:,.0f}", "" if t is None else f"≥ {t:,}", met)
+            table.add_row(
+                escape(k),
+                f"{v:,.3f}" if isinstance(v, float) and v < 100 else f"{v:,.0f}",
+                "" if t is None else f"≥ {t:,}",
+                met,
+            )
     out.print(table)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from rich.markup import escape
 from rich.table import Table
 
 from pake.artifacts import Artifact
@@ -54,7 +55,7 @@ def inspect_dataset(art: Artifact, out_dir: Path, max_points: int = 200_000) -> 
         for i, (c, u) in enumerate(zip(cols, units)):
             table.add_row(key, c, u, *(f"{s[k][i]:+.4f}" for k in ("min", "max", "mean", "std")))
     lo, hi = stats["pose"]["min"][:3], stats["pose"]["max"][:3]
-    table.caption = "EE workspace bounds [m]: " + ", ".join(
+    table.caption = escape("EE workspace bounds [m]: ") + ", ".join(
         f"{a} ∈ [{lo[i]:+.3f}, {hi[i]:+.3f}]" for i, a in enumerate("xyz")
     )
 
@@ -69,7 +70,7 @@ def inspect_dataset(art: Artifact, out_dir: Path, max_points: int = 200_000) -> 
         ax.hist(values, bins=80, color="tab:blue" if label.startswith("q") else "tab:orange")
         ax.set_title(label, fontsize=9)
         ax.tick_params(labelsize=7)
-    for ax in list(axes.flat)[len(columns):]:
+    for ax in list(axes.flat)[len(columns) :]:
         ax.axis("off")
     fig.suptitle(f"dataset {art.id}: column histograms ({len(q):,} sampled rows)")
     fig.tight_layout()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,6 +50,23 @@ def create_store(root: Path, plan: ShardPlan, attrs: dict) -> None:
         group.create_array(
             name, shape=(plan.n_pairs, width), chunks=(plan.shard_size, width), dtype="float32", compressors=None
         )
+
+
+def ensure_store(root: Path, plan: ShardPlan, attrs: dict) -> None:
+    """Create the store unless it exists. Built aside and renamed, so cluster parts that start
+    together never wipe each other's chunks (the loser of the rename just drops its copy)."""
+    if (root / ZARR_DIR / "zarr.json").exists():
+        return
+    tmp = root / f".{ZARR_DIR}.{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    create_store(tmp, plan, attrs)
+    try:
+        (tmp / ZARR_DIR).rename(root / ZARR_DIR)
+    except OSError:
+        if not (root / ZARR_DIR / "zarr.json").exists():
+            raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def chunk_files(group: zarr.Group, shard: int) -> list[str]:
@@ -107,8 +125,10 @@ def read_marker(root: Path, shard: int, check_hashes: bool) -> dict | None:
     path = marker_path(root, shard)
     try:
         marker = json.loads(path.read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
+    except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError):
         return None
+    if not isinstance(marker, dict) or not isinstance(marker.get("files"), dict) or marker.get("shard") != shard:
+        return None  # damaged or foreign: redo the shard rather than trust (or crash on) it
     for rel, digest in marker["files"].items():
         f = root / rel
         if not f.is_file() or (check_hashes and file_sha256(f) != digest):
@@ -141,7 +161,7 @@ class Dataset:
     attrs: dict
 
     @classmethod
-    def open(cls, artifact_path: Path) -> "Dataset":
+    def open(cls, artifact_path: Path) -> Dataset:
         try:
             group = zarr.open_group(Path(artifact_path) / ZARR_DIR, mode="r")
             return cls(Path(artifact_path), group["q"], group["pose"], dict(group.attrs))

@@ -141,7 +141,7 @@ class PartialChain:
     dof: int
 
     @classmethod
-    def from_spec(cls, spec: RobotSpec) -> "PartialChain":
+    def from_spec(cls, spec: RobotSpec) -> PartialChain:
         index = {name: i for i, name in enumerate(spec.ref_names)}
         eye = tuple(tuple(float(v) for v in row) for row in np.eye(3))
         zero = (0.0, 0.0, 0.0)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
-import numpy as np
 import torch
 
 from pake.kinematics.rotations import matrix_to_quat
@@ -49,5 +48,3 @@ class PkPartialChain:
     def pose(self, q: torch.Tensor) -> torch.Tensor:
         m = self.chain.forward_kinematics(q[:, self.order]).get_matrix()
         return torch.cat((m[:, :3, 3], matrix_to_quat(m[:, :3, :3])), dim=-1)
-
-

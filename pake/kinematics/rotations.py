@@ -43,8 +43,7 @@ def quat_from_entries(r00, r01, r02, r10, r11, r12, r20, r21, r22) -> torch.Tens
     use_x = ~use_w & (tx >= ty) & (tx >= tz)
     use_y = ~use_w & ~use_x & (ty >= tz)
     comps = [
-        torch.where(use_w, cw, torch.where(use_x, cx, torch.where(use_y, cy, cz)))
-        for cw, cx, cy, cz in zip(*cands)
+        torch.where(use_w, cw, torch.where(use_x, cx, torch.where(use_y, cy, cz))) for cw, cx, cy, cz in zip(*cands)
     ]
     tb = torch.where(use_w, tw, torch.where(use_x, tx, torch.where(use_y, ty, tz)))
     q = torch.stack(comps, dim=-1) * (0.5 * torch.rsqrt(tb.clamp_min(1e-30))).unsqueeze(-1)

@@ -62,7 +62,7 @@ class RobotSpec:
 
     @property
     def ref_arm_joints(self) -> tuple[str, ...]:
-        return self.ref_names[len(TORSO_REF_NAMES):]
+        return self.ref_names[len(TORSO_REF_NAMES) :]
 
     @property
     def arm_chain(self) -> list[UrdfJoint]:
@@ -131,7 +131,7 @@ def load_spec(path: str | Path = DEFAULT_SPEC) -> RobotSpec:
     names = tuple(_get(pref, "names", "partial_reference.", path))
     if names[: len(TORSO_REF_NAMES)] != TORSO_REF_NAMES:
         raise PakeError(f"{path}: partial_reference.names must start with {list(TORSO_REF_NAMES)}")
-    ref_arm = names[len(TORSO_REF_NAMES):]
+    ref_arm = names[len(TORSO_REF_NAMES) :]
     if set(ref_arm) != chain_joints:
         raise PakeError(
             f"{path}: partial_reference arm joints {list(ref_arm)} differ from the movable joints "

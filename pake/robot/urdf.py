@@ -91,7 +91,8 @@ def load_urdf(path: str | Path) -> Urdf:
     masses: dict[str, float] = {}
     for link in root.findall("link"):
         mass = link.find("inertial/mass")
-        masses[link.get("name", "")] = float(mass.get("value", "0")) if mass is not None else 0.0
+        text = mass.get("value", "0") if mass is not None else "0"
+        masses[link.get("name", "")] = _floats(text, (0.0,), f"mass of link {link.get('name')!r}", path)[0]
 
     joints: dict[str, UrdfJoint] = {}
     for j in root.findall("joint"):
@@ -106,7 +107,7 @@ def load_urdf(path: str | Path) -> Urdf:
         if limit is not None:
             for key in ("lower", "upper", "effort", "velocity"):
                 if limit.get(key) is not None:
-                    kw[key] = float(limit.get(key))
+                    kw[key] = _floats(limit.get(key), (0.0,), f"limit {key} of {name}", path)[0]
         if jtype == "continuous":
             kw.pop("lower", None)
             kw.pop("upper", None)

@@ -14,9 +14,9 @@ Loading choices (robot.md §2):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import pybullet as p
@@ -58,8 +58,13 @@ class BulletRobot:
 
     def apply_torques(self, names: Sequence[str], tau: np.ndarray) -> None:
         """TORQUE_CONTROL for one physics step (PyBullet does not clip to the URDF effort)."""
-        p.setJointMotorControlArray(self.body_id, self.joint_indices(names), p.TORQUE_CONTROL,
-                                    forces=[float(t) for t in tau], physicsClientId=self.client_id)
+        p.setJointMotorControlArray(
+            self.body_id,
+            self.joint_indices(names),
+            p.TORQUE_CONTROL,
+            forces=[float(t) for t in tau],
+            physicsClientId=self.client_id,
+        )
 
     def gravity_torques(self, names: Sequence[str]) -> np.ndarray:
         """Joint torques that hold the current configuration against gravity.
@@ -79,15 +84,26 @@ class BulletRobot:
             n_dof += 6
         zeros = [0.0] * n_dof
         tau = p.calculateInverseDynamics(self.body_id, pos, zeros, zeros, physicsClientId=self.client_id)
-        tau_joints = dict(zip(self.movable, tau[n_dof - len(q):]))
+        tau_joints = dict(zip(self.movable, tau[n_dof - len(q) :]))
         return np.array([tau_joints[n] for n in names])
 
 
-def load_robot(client_id: int, urdf_path: str | Path, base_pos: Sequence[float] = (0.0, 0.0, 0.0),
-               base_orn: Sequence[float] = (0.0, 0.0, 0.0, 1.0), fixed_base: bool = False) -> BulletRobot:
+def load_robot(
+    client_id: int,
+    urdf_path: str | Path,
+    base_pos: Sequence[float] = (0.0, 0.0, 0.0),
+    base_orn: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
+    fixed_base: bool = False,
+) -> BulletRobot:
     """Load the URDF with the base link frame at ``base_pos`` / ``base_orn`` (xyzw quaternion)."""
-    body = p.loadURDF(str(urdf_path), list(base_pos), list(base_orn), useFixedBase=fixed_base,
-                      flags=LOAD_FLAGS, physicsClientId=client_id)
+    body = p.loadURDF(
+        str(urdf_path),
+        list(base_pos),
+        list(base_orn),
+        useFixedBase=fixed_base,
+        flags=LOAD_FLAGS,
+        physicsClientId=client_id,
+    )
     joints: dict[str, int] = {}
     links = {p.getBodyInfo(body, physicsClientId=client_id)[0].decode(): -1}
     movable: list[str] = []
@@ -98,16 +114,22 @@ def load_robot(client_id: int, urdf_path: str | Path, base_pos: Sequence[float] 
         if kind != p.JOINT_FIXED:
             movable.append(name)
     for i in links.values():
-        p.changeDynamics(body, i, jointDamping=0.0, linearDamping=0.0, angularDamping=0.0,
-                         physicsClientId=client_id)
-    p.setJointMotorControlArray(body, [joints[n] for n in movable], p.VELOCITY_CONTROL,
-                                forces=[0.0] * len(movable), physicsClientId=client_id)
+        p.changeDynamics(body, i, jointDamping=0.0, linearDamping=0.0, angularDamping=0.0, physicsClientId=client_id)
+    p.setJointMotorControlArray(
+        body, [joints[n] for n in movable], p.VELOCITY_CONTROL, forces=[0.0] * len(movable), physicsClientId=client_id
+    )
     return BulletRobot(client_id, body, fixed_base, joints, links, movable)
 
 
-def pd_torque(q: np.ndarray, qd: np.ndarray, q_target: np.ndarray, kp: np.ndarray | float,
-              kd: np.ndarray | float, effort_limit: np.ndarray | float,
-              tau_ff: np.ndarray | None = None) -> np.ndarray:
+def pd_torque(
+    q: np.ndarray,
+    qd: np.ndarray,
+    q_target: np.ndarray,
+    kp: np.ndarray | float,
+    kd: np.ndarray | float,
+    effort_limit: np.ndarray | float,
+    tau_ff: np.ndarray | None = None,
+) -> np.ndarray:
     """Explicit PD torque ``kp (q_target - q) - kd qd + tau_ff``, clipped to ±``effort_limit``."""
     tau = np.asarray(kp) * (np.asarray(q_target) - np.asarray(q)) - np.asarray(kd) * np.asarray(qd)
     if tau_ff is not None:

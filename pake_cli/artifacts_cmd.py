@@ -1,0 +1,101 @@
+"""``pake artifacts list | show | verify``."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Optional
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from pake.errors import PakeError
+from pake_cli import options as o
+from pake_cli.app import app, err, out
+
+artifacts_app = typer.Typer(help="List, show and verify artifacts.", no_args_is_help=True)
+app.add_typer(artifacts_app, name="artifacts")
+
+
+@artifacts_app.command("list")
+def artifacts_list(artifacts_dir: o.ArtifactsDir = None) -> None:
+    """All complete artifacts under the artifact root."""
+    from pake.artifacts import ArtifactStore
+
+    store = ArtifactStore(o.artifacts_root(artifacts_dir))
+    arts = store.list()
+    table = Table(title=f"artifacts in {store.root}")
+    for col in ("kind", "id", "created", "code", "files", "size [MB]", "inputs"):
+        # kind and id are what users copy into other commands: never elide them on narrow output.
+        keep = {"kind": [a.kind for a in arts], "id": [a.id for a in arts]}.get(col)
+        table.add_column(col, no_wrap=keep is not None, min_width=max(map(len, keep), default=None) if keep else None)
+    for a in arts:
+        m = a.manifest
+        size = sum(f["size"] for f in m["files"].values()) / 1e6
+        inputs = ", ".join(f"{k}={v['id']}" for k, v in m["inputs"].items())
+        table.add_row(
+            a.kind, a.id, m["created"], m.get("code_version", "?"), str(len(m["files"])), f"{size:,.1f}", inputs
+        )
+    out.print(table)
+
+
+@artifacts_app.command("show")
+def artifacts_show(
+    ref: Annotated[str, typer.Argument(help="Artifact id, kind/id or path.")],
+    artifacts_dir: o.ArtifactsDir = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the whole manifest as JSON.")] = False,
+) -> None:
+    """The manifest of one artifact: config, inputs, robot, metrics, files."""
+    from pake.artifacts import ArtifactStore
+    from pake.artifacts.store import read_manifest
+
+    store = ArtifactStore(o.artifacts_root(artifacts_dir))
+    path = store.resolve(ref)
+    m = read_manifest(path)
+    if as_json:
+        print(json.dumps(m, indent=2))
+        return
+    out.print(f"[bold]{m['kind']} {m['id']}[/]  ({path})")
+    out.print(f"created {m['created']}  code {m.get('code_version')}  schema {m['schema']}")
+    out.print(f"robot {m['robot'].get('name')}  spec hash {str(m['robot'].get('hash'))[:12]}")
+    out.print("inputs: " + (", ".join(f"{k}={v['kind']}/{v['id']}" for k, v in m["inputs"].items()) or "none"))
+    out.print("config:")
+    out.print_json(json.dumps(m["config"]))
+    metrics = {k: v for k, v in m.get("metrics", {}).items() if k != "stats"}
+    out.print("metrics:")
+    out.print_json(json.dumps(metrics))
+    size = sum(f["size"] for f in m["files"].values())
+    out.print(f"files: {len(m['files'])} ({size / 1e6:,.1f} MB)")
+
+
+@artifacts_app.command("verify")
+def artifacts_verify(
+    ref: Annotated[Optional[str], typer.Argument(help="Artifact id, kind/id or path [default: all].")] = None,
+    artifacts_dir: o.ArtifactsDir = None,
+) -> None:
+    """Recompute every file hash; exit 1 if any artifact is incomplete or corrupted."""
+    from pake.artifacts import ArtifactStore
+    from pake.artifacts.store import Artifact, read_manifest
+
+    store = ArtifactStore(o.artifacts_root(artifacts_dir))
+    bad: list[str] = []
+    if ref is None:
+        arts = store.list()
+        bad = store.unreadable()  # committed once, manifest damaged since
+        for problem in bad:
+            err.print(f"[red]FAIL[/] {escape(problem)}", soft_wrap=True)
+    else:
+        path = store.resolve(ref)
+        arts = [Artifact(path, read_manifest(path))]
+    total = len(arts) + len(bad)
+    for a in arts:
+        problems = a.verify(deep=True)
+        if problems:
+            bad.append(f"{a.path} ({'; '.join(problems[:3])})")
+            err.print(f"[red]FAIL[/] {a.kind}/{a.id}: {escape('; '.join(problems[:5]))}", soft_wrap=True)
+        else:
+            out.print(f"[green]ok[/]   {a.kind}/{a.id} ({len(a.manifest['files'])} files)")
+    if not total:
+        out.print(f"no artifacts under {store.root}")
+    if bad:  # the one error line names what failed, so `... 2>&1 | tail -1` is enough to act on
+        raise PakeError(f"{len(bad)} of {total} artifacts failed verification: {', '.join(bad)}")
