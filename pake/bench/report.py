@@ -52,8 +52,14 @@ def emit(res: dict, as_json: bool, out: Console, err: Console) -> None:
             met = "" if t is None else ("[green]yes[/]" if v >= t else "[red]no[/]")
             table.add_row(
                 escape(k),
-                f"{v:,.3f}" if isinstance(v, float) and v < 100 else f"{v:,.0f}",
+                _fmt(v),
                 "" if t is None else f"≥ {t:,}",
                 met,
             )
     out.print(table)
+
+
+def _fmt(v: float | int) -> str:
+    if isinstance(v, float) and 0 < abs(v) < 0.01:
+        return f"{v:.3g}"
+    return f"{v:,.3f}" if isinstance(v, float) and abs(v) < 100 else f"{v:,.0f}"
