@@ -1,0 +1,93 @@
+"""``pake bench sim``: the simulator loop from bare physics to end-to-end PPO, side by side.
+
+raw   — SimWorld.step only (5 × stepSimulation + explicit PD) for the standing robot;
+env   — the full LLC env step (physics + sensing + observations + rewards), one process;
+vec   — BatchedSubprocVecEnv over ``workers`` processes, random actions;
+ppo   — SB3 PPO training end to end (rollouts + updates) with the local-profile settings.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+
+import numpy as np
+import torch
+
+from pake.robot import load_spec
+
+TARGETS = {"env_vs_raw": 0.5, "vec_env_steps_per_s": 3000, "ppo_steps_per_s": 2000}  # issue targets, 2 cores
+
+
+def _timed(fn, seconds: float) -> float:
+    """Calls of ``fn`` per second over at least ``seconds`` (after one warm-up call)."""
+    fn()
+    n, t0 = 0, time.perf_counter()
+    while (dt := time.perf_counter() - t0) < seconds:
+        fn()
+        n += 1
+    return n / dt
+
+
+def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) -> dict:
+    from pake.bench.report import result
+    from pake.llc.env import LLCEnv, LLCEnvConfig
+    from pake.rl.vec_env import BatchedSubprocVecEnv
+    from pake.sim.world import SimWorld, WorldConfig
+    from stages.train_llc import LLCTrainConfig, build_model, make_env, make_vec_env
+
+    spec = load_spec()
+    torch.set_num_threads(1)
+    world = SimWorld(spec, WorldConfig())
+    q0 = np.concatenate((spec.nominal_legs, spec.nominal_arm))
+    world.reset(np.array([0.0, 0.0, spec.nominal_base_height]), np.array([0.0, 0.0, 0.0, 1.0]), q0)
+    raw = _timed(lambda: world.step(q0), seconds)
+    world.close()
+
+    env = LLCEnv(spec, LLCEnvConfig())
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = rng.normal(0.0, 0.3, (4096, env.action_space.shape[0]))
+    k = iter(range(10**12))
+
+    def env_step() -> None:
+        _, _, term, trunc, _ = env.step(actions[next(k) % len(actions)])
+        if term or trunc:
+            env.reset()
+
+    env_rate = _timed(env_step, seconds)
+    env.close()
+
+    vec = BatchedSubprocVecEnv(functools.partial(make_env, spec.path, LLCEnvConfig()), n_envs, workers)
+    vec.seed(0)
+    vec.reset()
+    batch = rng.normal(0.0, 0.3, (n_envs, *vec.action_space.shape)).astype(np.float32)
+    vec_rate = _timed(lambda: vec.step(batch), seconds) * n_envs
+    vec.close()
+
+    cfg = LLCTrainConfig()
+    cfg.ppo.n_envs, cfg.ppo.n_workers = n_envs, workers
+    cfg.ppo.batch_size = min(cfg.ppo.batch_size, n_envs * cfg.ppo.n_steps)
+    torch.set_num_threads(cfg.ppo.torch_threads)
+    venv = make_vec_env(cfg)
+    try:
+        model = build_model(cfg, venv, tb_dir=None)
+        per_iter = cfg.ppo.n_envs * cfg.ppo.n_steps
+        model.learn(per_iter)  # warm-up iteration (first rollout, allocator, threads)
+        t0 = time.perf_counter()
+        model.learn(per_iter * ppo_iterations, reset_num_timesteps=False)
+        ppo_rate = per_iter * ppo_iterations / (time.perf_counter() - t0)
+    finally:
+        venv.close()
+
+    metrics = {
+        "raw_steps_per_s": round(raw),
+        "env_steps_per_s": round(env_rate),
+        "vec_env_steps_per_s": round(vec_rate),
+        "ppo_steps_per_s": round(ppo_rate),
+        "n_envs": n_envs,
+        "workers": workers,
+        "ppo_rollout": per_iter,
+        "ppo_epochs": cfg.ppo.n_epochs,
+    }
+    return result("sim", metrics, {"env_vs_raw": round(env_rate / raw, 3)}, TARGETS)

@@ -1,0 +1,159 @@
+"""The trained KNF at run time: ``decode(z, pose)``, ``sample(pose, n)`` and refinement.
+
+This is what the high-level controller calls inside its control loop (z = 0.7·tanh(a), paper
+Eq. 1, applied by the caller), so :meth:`Knf.decode` does no validation beyond shapes and runs
+without autograd; :func:`~pake.knf.normalize.check_poses` is for inputs from outside.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import torch
+
+from pake.errors import PakeError
+from pake.kinematics import PartialChain
+from pake.kinematics.rotations import quat_to_matrix
+from pake.knf.flow import KnfFlow
+from pake.knf.normalize import POSE_DIM, Normalizer
+from pake.knf.refine import refine as dls_refine
+from pake.robot import RobotSpec, load_spec
+
+MODEL_FILE = "knf.pt"
+MODEL_FORMAT = 1
+Latent = Literal["zero", "gaussian", "tanh", "uniform"]
+# Default latent scales: 0.75 is IKFlow's evaluation scale (reference/knf.md §5); 0.7 is the
+# paper's λ_latent_scale (Sec. III-D.1, Eq. 1).
+DEFAULT_SCALE = {"zero": 0.0, "gaussian": 0.75, "tanh": 0.7, "uniform": 0.7}
+
+
+def draw_latent(mode: Latent, shape: tuple[int, ...], scale: float | None, gen: torch.Generator | None) -> torch.Tensor:
+    """Latent vectors: zero, scale·N(0, I), scale·tanh(N(0, I)) (Eq. 1 with a ~ N(0, I)), or U(−scale, scale)."""
+    s = DEFAULT_SCALE[mode] if scale is None else scale
+    if mode == "zero":
+        return torch.zeros(shape)
+    if mode == "gaussian":
+        return s * torch.randn(shape, generator=gen)
+    if mode == "tanh":
+        return s * torch.tanh(torch.randn(shape, generator=gen))
+    if mode == "uniform":
+        return s * (2.0 * torch.rand(shape, generator=gen) - 1.0)
+    raise PakeError(f"latent {mode!r}: expected one of {list(DEFAULT_SCALE)}")
+
+
+class Knf:
+    """A trained KNF: flow, normaliser and the robot's FK and limits."""
+
+    def __init__(self, flow: KnfFlow, normalizer: Normalizer, spec: RobotSpec, meta: dict | None = None):
+        self.flow = flow
+        self.norm, self.spec, self.meta = normalizer, spec, meta or {}
+        self.chain = PartialChain.from_spec(spec)
+        self.ref_dim = spec.ref_dim
+        self.latent_dim = flow.dim
+        self.low = torch.tensor(normalizer.q_low, dtype=torch.float32)
+        self.high = torch.tensor(normalizer.q_high, dtype=torch.float32)
+
+    # ---- persistence ----------------------------------------------------------------------
+    def state(self, **extra) -> dict:
+        return {
+            "format": MODEL_FORMAT,
+            "flow": flow_hparams(self.flow),
+            "state_dict": self.flow.state_dict(),
+            "normalizer": self.norm.to_dict(),
+            "ref_names": list(self.spec.ref_names),
+            "robot_hash": self.spec.hash,
+            **extra,
+        }
+
+    @classmethod
+    def from_state(cls, state: dict, spec: RobotSpec | None = None, where: str = "knf") -> Knf:
+        if not isinstance(state, dict) or state.get("format") != MODEL_FORMAT:
+            raise PakeError(f"{where}: not a KNF model file (format {MODEL_FORMAT} expected)")
+        spec = spec or load_spec()
+        if state["robot_hash"] != spec.hash:
+            raise PakeError(f"{where}: trained for another robot spec (hash {state['robot_hash'][:12]})")
+        flow = KnfFlow(**state["flow"])
+        flow.load_state_dict(state["state_dict"])
+        flow.requires_grad_(False)
+        return cls(flow, Normalizer.from_dict(state["normalizer"]), spec, {k: state.get(k) for k in ("step",)})
+
+    @classmethod
+    def load(cls, ref: str | Path, artifacts_dir: str | Path = "artifacts", spec: RobotSpec | None = None) -> Knf:
+        """A knf artifact (id, kind/id or path; verified) or a bare ``knf.pt`` file."""
+        from pake.artifacts import ArtifactStore
+
+        path = Path(ref)
+        if path.is_file():
+            where = str(path)
+        else:
+            spec = spec or load_spec()
+            art = ArtifactStore(artifacts_dir).load(str(ref), "knf", robot_hash=spec.hash)
+            path, where = art.path / MODEL_FILE, f"knf {art.id}"
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=False)
+        except Exception as exc:  # noqa: BLE001
+            raise PakeError(f"{where}: cannot read {path.name} ({type(exc).__name__})") from exc
+        return cls.from_state(state, spec, where)
+
+    # ---- decoding -------------------------------------------------------------------------
+    def condition(self, pose: torch.Tensor) -> torch.Tensor:
+        c = self.norm.condition(pose.float())
+        return torch.cat((c, c.new_zeros((c.shape[0], 1))), dim=-1)  # SoftFlow level 0 at inference
+
+    @torch.no_grad()
+    def decode(
+        self, z: torch.Tensor, pose: torch.Tensor, clamp: bool = True, refine: int = 0, damping: float = 1e-3
+    ) -> torch.Tensor:
+        """Latents (N, 12) and EE poses (N, 7) in H → partial references (N, 9) (DESIGN.md §4 order).
+
+        ``clamp`` clips to the spec's limits; ``refine=k`` runs k DLS steps (always within limits).
+        """
+        if z.ndim != 2 or z.shape[1] != self.latent_dim or pose.shape != (z.shape[0], POSE_DIM):
+            raise PakeError(
+                f"decode: expected z (N, {self.latent_dim}) and pose (N, {POSE_DIM}), "
+                f"got {tuple(z.shape)} and {tuple(pose.shape)}"
+            )
+        x = self.flow.inverse(z.float(), self.condition(pose))
+        q = self.norm.q_from_x(x[:, : self.ref_dim])
+        if clamp or refine:
+            q = q.clamp(self.low, self.high)
+        if refine:
+            q = self.refine(q, pose, refine, damping)
+        return q
+
+    def refine(self, q: torch.Tensor, pose: torch.Tensor, steps: int, damping: float = 1e-3) -> torch.Tensor:
+        """k DLS steps towards ``pose`` within limits (see :mod:`pake.knf.refine`)."""
+        with torch.no_grad():
+            p_t, r_t = pose[:, :3].to(q.dtype), quat_to_matrix(pose[:, 3:].to(q.dtype))
+        lo, hi = self.low.to(q.dtype), self.high.to(q.dtype)
+        return dls_refine(self.chain, q, p_t, r_t, lo, hi, steps, damping).detach()
+
+    def sample(
+        self,
+        pose: torch.Tensor,
+        n: int,
+        latent: Latent = "tanh",
+        scale: float | None = None,
+        clamp: bool = True,
+        refine: int = 0,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """n references per pose: (M, 7) → (M, n, 9), latents drawn by :func:`draw_latent`."""
+        m = pose.shape[0]
+        z = draw_latent(latent, (m * n, self.latent_dim), scale, generator)
+        rep = pose.float().repeat_interleave(n, dim=0)
+        return self.decode(z, rep, clamp=clamp, refine=refine).reshape(m, n, self.ref_dim)
+
+
+def flow_hparams(flow: KnfFlow) -> dict:
+    block = flow.couplings[0]
+    linears = [m for m in block.net1 if isinstance(m, torch.nn.Linear)]
+    return {
+        "dim": flow.dim,
+        "cond_dim": flow.cond_dim,
+        "n_layers": len(flow.couplings),
+        "hidden": linears[0].out_features,
+        "n_hidden": len(linears) - 1,
+        "clamp": block.clamp,
+    }

@@ -1,0 +1,83 @@
+"""Batched damped-least-squares refinement of decoded references (beyond the paper; issue 3).
+
+A few Gauss–Newton steps Δq = D·J_nᵀ(J_n J_nᵀ + λ²I)⁻¹·e on the 6-D pose error e, with J the
+Jacobian of our FK (forward-mode autodiff through :class:`PartialChain`) and D the half-ranges
+of the limits: the step is the minimum-norm one in normalised joint space, so a reference
+moves as little as it must and keeps the branch of the redundancy its latent chose. Joints a
+step would push past a limit are pinned there and the rest of the error is re-solved without
+them, so refined references stay within limits.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch.func import jvp, vmap
+
+from pake.kinematics import PartialChain
+from pake.kinematics.rotations import matrix_to_quat
+
+ROT_LENGTH = 0.1  # m per rad: weighs orientation against position inside the damping term only
+
+
+def _vee_skew(w: torch.Tensor) -> torch.Tensor:
+    """Axial vector of the skew part of (…, 3, 3) matrices."""
+    return 0.5 * torch.stack(
+        (w[..., 2, 1] - w[..., 1, 2], w[..., 0, 2] - w[..., 2, 0], w[..., 1, 0] - w[..., 0, 1]), -1
+    )
+
+
+def pose_jacobian(chain: PartialChain, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """EE position (N, 3), rotation (N, 3, 3) and geometric Jacobian (N, 6, dof) [linear; angular in H]."""
+    p, r = chain.pos_rot(q)
+    eye = torch.eye(q.shape[1], dtype=q.dtype).unsqueeze(1).expand(-1, q.shape[0], -1)
+    dp, dr = vmap(lambda t: jvp(chain.pos_rot, (q,), (t,))[1])(eye)  # (dof, N, 3), (dof, N, 3, 3)
+    omega = _vee_skew(dr @ r.transpose(-1, -2).unsqueeze(0))  # dR·Rᵀ = [ω]× for each joint column
+    jac = torch.cat((dp, omega), dim=-1).permute(1, 2, 0)
+    return p, r, jac
+
+
+def rotation_error(r: torch.Tensor, r_target: torch.Tensor) -> torch.Tensor:
+    """Rotation vector of R*·Rᵀ (N, 3): the rotation in H that takes R to R*."""
+    quat = matrix_to_quat(r_target @ r.transpose(-1, -2))  # w ≥ 0: the short way round
+    w, v = quat[:, :1], quat[:, 1:]
+    n = v.norm(dim=-1, keepdim=True)
+    angle = 2.0 * torch.atan2(n, w)
+    return v * torch.where(n > 1e-12, angle / n.clamp_min(1e-12), torch.full_like(n, 2.0))
+
+
+def _solve(jac: torch.Tensor, err: torch.Tensor, damping: float) -> torch.Tensor:
+    a = jac @ jac.transpose(-1, -2)
+    a = a + (damping**2) * torch.eye(a.shape[-1], dtype=a.dtype)
+    return (jac.transpose(-1, -2) @ torch.linalg.solve(a, err.unsqueeze(-1))).squeeze(-1)
+
+
+def refine(
+    chain: PartialChain,
+    q: torch.Tensor,
+    p_target: torch.Tensor,
+    r_target: torch.Tensor,
+    low: torch.Tensor,
+    high: torch.Tensor,
+    steps: int,
+    damping: float = 1e-3,
+) -> torch.Tensor:
+    """``steps`` DLS steps from q (N, dof) towards target positions (N, 3) and rotations (N, 3, 3).
+
+    The inputs' dtype is kept (float64 gives sub-µm results; float32 stops at ≈ 1e-6 m).
+    """
+    half = 0.5 * (high - low)
+    w = torch.tensor([1.0, 1.0, 1.0, ROT_LENGTH, ROT_LENGTH, ROT_LENGTH], dtype=q.dtype)
+    for _ in range(steps):
+        p, r, jac = pose_jacobian(chain, q)
+        err = torch.cat((p_target - p, rotation_error(r, r_target)), dim=-1) * w
+        jn = jac * w[:, None] * half  # rows weighted, columns in normalised joint units
+        dq = _solve(jn, err, damping) * half
+        new = q + dq
+        over = (new < low) | (new > high)
+        if bool(over.any()):
+            pinned = torch.where(over, new.clamp(low, high) - q, torch.zeros_like(q))
+            rest = err - (jn @ (pinned / half).unsqueeze(-1)).squeeze(-1)
+            free = _solve(jn * (~over).unsqueeze(1), rest, damping) * half
+            new = q + pinned + torch.where(over, torch.zeros_like(q), free)
+        q = new.clamp(low, high)
+    return q

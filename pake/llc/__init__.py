@@ -1,0 +1,1 @@
+"""The low-level imitation controller (LLC): its gymnasium env and PPO training pieces."""

@@ -1,0 +1,83 @@
+"""Command sampling with a curriculum (paper Sec. III-C.2).
+
+c_vel = (vx, vy, wz) and c_base = (h, roll, pitch) are sampled at the start of an episode and
+held. Ranges grow with the curriculum progress u ∈ [0, 1] from a start box to the paper's full
+ranges. The arm's nominal joints are sampled around the home posture (Sec. III-C.1); together
+with c_base they form the partial reference, whose FK gives the EE target in H.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from pake.kinematics import PartialChain
+from pake.kinematics.rotations import quat_to_matrix
+from pake.robot import RobotSpec
+
+Range = tuple[float, float]
+
+
+@dataclass
+class CommandRanges:
+    """Start (u = 0) and full (u = 1) ranges; full ones are the paper's (Sec. III-C.2)."""
+
+    vx: tuple[Range, Range] = ((-0.3, 0.6), (-1.0, 2.0))
+    vy: tuple[Range, Range] = ((-0.3, 0.3), (-1.0, 1.0))
+    wz: tuple[Range, Range] = ((-0.3, 0.3), (-1.0, 1.0))
+    height: tuple[Range, Range] = ((0.42, 0.50), (0.30, 0.50))  # the lower bound decreases
+    roll: tuple[Range, Range] = ((-0.05, 0.05), (-0.26, 0.26))
+    pitch: tuple[Range, Range] = ((-0.05, 0.05), (-0.26, 0.26))
+    arm_std: float = 0.15  # rad: arm nominal ~ N(home, σ²), clipped to the joint limits
+    standing_prob: float = 0.1  # share of episodes with a zero velocity command
+    standing_speed: float = 0.1  # |c_vel| below this counts as standing (reward factor s)
+
+
+@dataclass
+class Commands:
+    """One episode's commands, everything in the heading frame H."""
+
+    vel: np.ndarray  # (3,) vx, vy [m/s], wz [rad/s]
+    base: np.ndarray  # (3,) h [m], roll, pitch [rad]
+    arm: np.ndarray  # (6,) arm joint targets [rad]
+    ee_pos: np.ndarray = field(default_factory=lambda: np.zeros(3))  # EE target position in H
+    ee_rot: np.ndarray = field(default_factory=lambda: np.eye(3))  # EE target rotation in H
+    standing: bool = False
+
+    @property
+    def reference(self) -> np.ndarray:
+        """The 9-D partial reference (h, roll, pitch, arm joints)."""
+        return np.concatenate((self.base, self.arm))
+
+
+def lerp_range(r: tuple[Range, Range], u: float) -> Range:
+    (a0, b0), (a1, b1) = r
+    return a0 + (a1 - a0) * u, b0 + (b1 - b0) * u
+
+
+class CommandSampler:
+    def __init__(self, spec: RobotSpec, ranges: CommandRanges):
+        self.spec, self.ranges = spec, ranges
+        self.chain = PartialChain.from_spec(spec)
+        self.arm_low = spec.ref_low[3:]
+        self.arm_high = spec.ref_high[3:]
+
+    def sample(self, rng: np.random.Generator, progress: float) -> Commands:
+        r = self.ranges
+        u = float(np.clip(progress, 0.0, 1.0))
+        standing = rng.random() < r.standing_prob
+        vel = np.zeros(3) if standing else np.array([rng.uniform(*lerp_range(x, u)) for x in (r.vx, r.vy, r.wz)])
+        base = np.array([rng.uniform(*lerp_range(x, u)) for x in (r.height, r.roll, r.pitch)])
+        arm = np.clip(self.spec.nominal_arm + rng.normal(0.0, r.arm_std, 6), self.arm_low, self.arm_high)
+        cmd = Commands(vel=vel, base=base, arm=arm, standing=bool(np.linalg.norm(vel) < r.standing_speed))
+        self.set_ee_target(cmd)
+        return cmd
+
+    def set_ee_target(self, cmd: Commands) -> None:
+        """EE target = FK of the partial reference, in H."""
+        with torch.no_grad():
+            pose = self.chain.pose(torch.as_tensor(cmd.reference[None], dtype=torch.float64))[0]
+        cmd.ee_pos = pose[:3].numpy()
+        cmd.ee_rot = quat_to_matrix(pose[3:]).numpy()

@@ -1,0 +1,134 @@
+"""The PPO training callback: curriculum, per-term logging, learning curve, checkpoints, progress."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from rich.progress import Progress, TaskID
+from stable_baselines3.common.callbacks import BaseCallback
+
+CHECKPOINT_DIR = "checkpoint"
+CURVE_FILE = "learning_curve.csv"
+
+
+def save_checkpoint(model, root: Path, wall_s: float) -> None:
+    """Policy, optimiser and normaliser, then the state file last, so a checkpoint whose state
+    file exists is complete (a crash mid-save leaves the previous one usable)."""
+    ck = root / CHECKPOINT_DIR
+    ck.mkdir(exist_ok=True)
+    model.save(ck / "model.tmp.zip")
+    os.replace(ck / "model.tmp.zip", ck / "model.zip")
+    env = model.get_vec_normalize_env()
+    if env is not None:
+        env.save(str(ck / "vecnormalize.tmp.pkl"))
+        os.replace(ck / "vecnormalize.tmp.pkl", ck / "vecnormalize.pkl")
+    state = {"num_timesteps": int(model.num_timesteps), "wall_s": wall_s}
+    (ck / "state.tmp.json").write_text(json.dumps(state))
+    os.replace(ck / "state.tmp.json", ck / "state.json")
+
+
+def load_checkpoint_state(root: Path) -> dict | None:
+    try:
+        return json.loads((root / CHECKPOINT_DIR / "state.json").read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+class TrainingCallback(BaseCallback):
+    """Once per PPO iteration: set λ_c, log episode statistics (TensorBoard + CSV), checkpoint."""
+
+    def __init__(
+        self,
+        root: Path,
+        curriculum: Callable[[int], float],
+        batch: int,
+        checkpoint_every: int,
+        progress: Progress,
+        task: TaskID,
+        wall_s0: float = 0.0,
+        window: int = 200,
+        episode_key: str = "llc_episode",
+    ):
+        super().__init__()
+        self.root, self.curriculum, self.batch = root, curriculum, batch
+        self.checkpoint_every, self.progress, self.task = checkpoint_every, progress, task
+        self.wall_s0, self.t0 = wall_s0, time.perf_counter()
+        self.episodes: deque[dict] = deque(maxlen=window)
+        self.episode_key = episode_key
+        self.iteration_steps0 = 0
+        self.last_summary: dict = {}
+
+    @property
+    def wall_s(self) -> float:
+        return self.wall_s0 + time.perf_counter() - self.t0
+
+    @property
+    def iteration(self) -> int:
+        return self.num_timesteps // self.batch
+
+    def _on_training_start(self) -> None:
+        self.t_iter, self.steps_iter = time.perf_counter(), self.num_timesteps
+
+    def _on_rollout_start(self) -> None:
+        self.training_env.env_method("set_curriculum", self.curriculum(self.iteration))
+
+    def _on_step(self) -> bool:
+        for info in self.locals["infos"]:
+            ep = info.get(self.episode_key)
+            if ep is not None:
+                self.episodes.append(ep)
+        return True
+
+    def summary(self) -> dict:
+        eps = list(self.episodes)
+        if not eps:
+            return {}
+        out = {
+            "reward": float(np.mean([e["reward"] for e in eps])),
+            "length": float(np.mean([e["length"] for e in eps])),
+            "fall_rate": float(np.mean([e["fell"] for e in eps])),
+            "power": float(np.mean([e["power"] for e in eps])),
+        }
+        for k in eps[-1]["errors"]:
+            vals = [e["errors"][k] for e in eps if not math.isnan(e["errors"][k])]
+            out[f"err_{k}"] = float(np.mean(vals)) if vals else float("nan")
+        for k in eps[-1]["terms"]:
+            out[f"term_{k}"] = float(np.mean([e["terms"].get(k, 0.0) for e in eps]))
+        return out
+
+    def _on_rollout_end(self) -> None:
+        now = time.perf_counter()
+        rate = (self.num_timesteps - self.steps_iter) / max(now - self.t_iter, 1e-9)
+        self.t_iter, self.steps_iter = now, self.num_timesteps
+        s = self.summary()
+        lam = self.curriculum(self.iteration)
+        for k, v in s.items():
+            self.logger.record(f"{'terms' if k.startswith('term_') else 'episode'}/{k}", v)
+        self.logger.record("train/curriculum", lam)
+        self.logger.record("time/steps_per_s", rate)
+        self.last_summary = {"steps": int(self.num_timesteps), "wall_s": round(self.wall_s, 1), "curriculum": lam, **s}
+        if s:
+            self._append_curve(self.last_summary)
+        desc = f"{rate:,.0f} steps/s"
+        if s:
+            desc += f"  r {s['reward']:.1f}  v_err {s['err_vel_xy']:.2f}  h_err {s['err_height']:.3f}  fall {s['fall_rate']:.0%}"
+        self.progress.update(self.task, completed=self.num_timesteps, rate=desc)
+        if self.iteration % self.checkpoint_every == 0:
+            save_checkpoint(self.model, self.root, self.wall_s)
+
+    def _append_curve(self, row: dict) -> None:
+        path = self.root / CURVE_FILE
+        new = not path.exists()
+        with open(path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(row), extrasaction="ignore")
+            if new:
+                w.writeheader()
+            w.writerow(row)

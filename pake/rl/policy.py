@@ -1,0 +1,67 @@
+"""Asymmetric actor-critic for SB3 PPO (paper Sec. III-C.1, Brakel et al. 2022): the actor sees
+only the proprioceptive ``actor`` observation, the critic the privileged ``critic`` one."""
+
+from __future__ import annotations
+
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+
+class SelectKey(BaseFeaturesExtractor):
+    """Passes one entry of a dict observation through unchanged."""
+
+    def __init__(self, observation_space: spaces.Dict, key: str = "actor"):
+        super().__init__(observation_space, features_dim=int(observation_space[key].shape[0]))
+        self.key = key
+
+    def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        return observations[self.key]
+
+
+def mlp(in_dim: int, sizes: tuple[int, ...], activation: type[nn.Module] = nn.ELU) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for size in sizes:
+        layers += [nn.Linear(in_dim, size), activation()]
+        in_dim = size
+    return nn.Sequential(*layers)
+
+
+class AsymmetricMlpExtractor(nn.Module):
+    """Separate actor and critic trunks on different inputs (what SB3 calls the mlp_extractor)."""
+
+    def __init__(self, actor_dim: int, critic_dim: int, pi: tuple[int, ...], vf: tuple[int, ...]):
+        super().__init__()
+        self.policy_net = mlp(actor_dim, pi)
+        self.value_net = mlp(critic_dim, vf)
+        self.latent_dim_pi, self.latent_dim_vf = pi[-1], vf[-1]
+
+    def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
+        return self.policy_net(features)
+
+    def forward_critic(self, features: torch.Tensor) -> torch.Tensor:
+        return self.value_net(features)
+
+
+class AsymmetricActorCriticPolicy(ActorCriticPolicy):
+    """Actor [256, 128] on ``actor``, critic [512, 256, 128] on ``critic`` (Sec. III-C.1), ELU."""
+
+    def __init__(self, observation_space, action_space, lr_schedule, pi=(256, 128), vf=(512, 256, 128), **kwargs):
+        self._pi, self._vf = tuple(pi), tuple(vf)
+        kwargs.setdefault("ortho_init", False)  # legged_gym / Isaac Lab practice
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            features_extractor_class=SelectKey,
+            features_extractor_kwargs={"key": "actor"},
+            share_features_extractor=False,
+            **kwargs,
+        )
+        self.vf_features_extractor = SelectKey(observation_space, "critic")
+
+    def _build_mlp_extractor(self) -> None:
+        obs = self.observation_space
+        self.mlp_extractor = AsymmetricMlpExtractor(obs["actor"].shape[0], obs["critic"].shape[0], self._pi, self._vf)

@@ -1,0 +1,31 @@
+"""PPO settings as data, shared by the LLC and HLC stages."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass
+class PPOConfig:
+    total_timesteps: int = 20_000_000
+    n_envs: int = 16
+    n_workers: int = 2  # processes stepping the envs (one per core); 0 = in the main process
+    n_steps: int = 512  # per env per rollout: batch = n_envs × n_steps
+    batch_size: int = 2048
+    n_epochs: int = 4
+    learning_rate: float = 5e-4
+    lr_final: float = 1e-4  # linear decay to this over total_timesteps
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.003
+    vf_coef: float = 1.0  # rsl_rl value
+    max_grad_norm: float = 1.0  # rsl_rl value
+    target_kl: float = 0.05  # early stop of an update's epochs (SB3 has no adaptive-KL lr)
+    log_std_init: float = -1.0
+    pi: tuple[int, ...] = (256, 128)  # actor (Sec. III-C.1)
+    vf: tuple[int, ...] = (512, 256, 128)  # critic (Sec. III-C.1)
+    norm_reward: bool = True
+    clip_obs: float = 10.0
+    checkpoint_every: int = 10  # PPO iterations between checkpoints
+    torch_threads: int = 2

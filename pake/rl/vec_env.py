@@ -1,0 +1,206 @@
+"""A vector env with one worker process per core, each stepping a batch of envs.
+
+Why not SB3's SubprocVecEnv: it has one process per env and pickles every observation, so with
+2 cores the per-message IPC and context switches cost more than the simulation (measured: 2
+single-env workers ≈ 1.5 k steps/s). Here a worker steps its whole group per message, and
+actions, observations, rewards and dones live in shared memory; only (rare) info dicts are pickled.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
+
+EnvFn = Callable[[int], gym.Env]
+
+
+def _shared(shape: tuple[int, ...], dtype) -> np.ndarray:
+    dtype = np.dtype(dtype)
+    raw = mp.RawArray("b", int(np.prod(shape)) * dtype.itemsize)
+    return np.frombuffer(raw, dtype=dtype).reshape(shape)
+
+
+class _Group:
+    """The envs of one worker and the loop that serves the main process."""
+
+    def __init__(self, env_fn: EnvFn, indices: list[int], buffers: dict):
+        self.indices = indices
+        self.envs = [Monitor(env_fn(i)) for i in indices]
+        self.b = buffers
+
+    def _write(self, i: int, obs: dict) -> None:
+        for k, v in obs.items():
+            self.b["obs"][k][i] = v
+
+    def reset(self, seeds: list, options: list) -> list[dict]:
+        infos = []
+        for env, i in zip(self.envs, self.indices):
+            kw = {"options": options[i]} if options[i] else {}
+            obs, info = env.reset(seed=seeds[i], **kw)
+            self._write(i, obs)
+            infos.append(info)
+        return infos
+
+    def step(self) -> list[dict]:
+        infos = []
+        b = self.b
+        for env, i in zip(self.envs, self.indices):
+            obs, rew, terminated, truncated, info = env.step(b["actions"][i])
+            b["rewards"][i] = rew
+            done = terminated or truncated
+            b["dones"][i] = done
+            info["TimeLimit.truncated"] = truncated and not terminated
+            if done:
+                info["terminal_observation"] = obs
+                obs, _ = env.reset()
+            self._write(i, obs)
+            infos.append(info)
+        return infos
+
+    def handle(self, cmd: str, data: Any) -> Any:
+        """Run one command from the main process; the return value is the reply."""
+        if cmd == "step":
+            return self.step()
+        if cmd == "reset":
+            return self.reset(*data)
+        mine = [(e.unwrapped, i) for e, i in zip(self.envs, self.indices)]
+        if cmd == "call":
+            name, args, kwargs, idx = data
+            return [getattr(e, name)(*args, **kwargs) for e, i in mine if i in idx]
+        if cmd == "get":
+            name, idx = data
+            return [getattr(e, name) for e, i in mine if i in idx]
+        if cmd == "set":
+            name, value, idx = data
+            for e, i in mine:
+                if i in idx:
+                    setattr(e, name, value)
+            return None
+        if cmd == "close":
+            for e in self.envs:
+                e.close()
+            return None
+        raise ValueError(f"unknown vec env command {cmd!r}")
+
+    def serve(self, remote) -> None:
+        try:
+            while True:
+                cmd, data = remote.recv()
+                remote.send(self.handle(cmd, data))
+                if cmd == "close":
+                    return
+        except (EOFError, KeyboardInterrupt):
+            return
+
+
+def _worker(remote, parent_remote, env_fn: EnvFn, indices: list[int], buffers: dict) -> None:
+    parent_remote.close()
+    import torch
+
+    torch.set_num_threads(1)
+    _Group(env_fn, indices, buffers).serve(remote)
+
+
+class BatchedSubprocVecEnv(VecEnv):
+    """``n_envs`` envs over ``n_workers`` processes (0 workers: everything in this process)."""
+
+    def __init__(self, env_fn: EnvFn, n_envs: int, n_workers: int):
+        probe = env_fn(-1)  # spaces only
+        obs_space, act_space = probe.observation_space, probe.action_space
+        probe.close()
+        super().__init__(n_envs, obs_space, act_space)
+        self.keys = list(obs_space.spaces)
+        self.buffers = {
+            "obs": {k: _shared((n_envs, *obs_space[k].shape), np.float32) for k in self.keys},
+            "actions": _shared((n_envs, *act_space.shape), np.float32),
+            "rewards": _shared((n_envs,), np.float32),
+            "dones": _shared((n_envs,), np.bool_),
+        }
+        groups = [list(g) for g in np.array_split(np.arange(n_envs), max(n_workers, 1)) if len(g)]
+        self.local: _Group | None = None
+        self.remotes, self.procs = [], []
+        if n_workers == 0:
+            self.local = _Group(env_fn, groups[0], self.buffers)
+        else:
+            ctx = mp.get_context("fork" if sys.platform == "linux" else "spawn")
+            for g in groups:
+                remote, work_remote = ctx.Pipe()
+                proc = ctx.Process(
+                    target=_worker, args=(work_remote, remote, env_fn, [int(i) for i in g], self.buffers), daemon=True
+                )
+                proc.start()
+                work_remote.close()
+                self.remotes.append(remote)
+                self.procs.append(proc)
+        self.groups = groups
+        self.closed = False
+
+    # ---- VecEnv API --------------------------------------------------------------------
+    def _broadcast(self, cmd: str, data: Any = None) -> list:
+        if self.local is not None:
+            return [self.local.handle(cmd, data)]
+        for r in self.remotes:
+            r.send((cmd, data))
+        return [r.recv() for r in self.remotes]
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        return {k: v.copy() for k, v in self.buffers["obs"].items()}
+
+    def reset(self):
+        infos = self._broadcast("reset", (list(self._seeds), list(self._options)))
+        self.reset_infos = [i for group in infos for i in group]
+        self._reset_seeds()
+        self._reset_options()
+        return self._obs()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self.buffers["actions"][:] = actions
+        if self.local is None:
+            for r in self.remotes:
+                r.send(("step", None))
+
+    def step_wait(self):
+        if self.local is not None:
+            infos = self.local.step()
+        else:
+            infos = [i for r in self.remotes for i in r.recv()]
+        b = self.buffers
+        return self._obs(), b["rewards"].copy(), b["dones"].copy(), infos
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self._broadcast("close")
+        for p in self.procs:
+            p.join(timeout=5)
+        self.closed = True
+
+    def _idx(self, indices: VecEnvIndices) -> set[int]:
+        if indices is None:
+            return set(range(self.num_envs))
+        if isinstance(indices, int):
+            return {indices}
+        return set(indices)
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [v for g in self._broadcast("get", (attr_name, self._idx(indices))) for v in g]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        self._broadcast("set", (attr_name, value, self._idx(indices)))
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        data = (method_name, method_args, method_kwargs, self._idx(indices))
+        return [v for g in self._broadcast("call", data) for v in g]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [wrapper_class is Monitor for _ in self._idx(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return self.env_method("render")

@@ -1,0 +1,178 @@
+"""``pake train-llc``: pretrain the low-level imitation controller (paper Sec. III-C).
+
+SB3 PPO with the asymmetric actor-critic on :class:`pake.llc.env.LLCEnv`, vectorised as one
+worker process per core stepping a batch of envs; observation (and reward) normalisation is
+saved with the policy. Checkpoints land in the artifact's partial directory; ``--resume``
+continues the step counter, the curriculum and the learning curve from the last one.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import shutil
+from dataclasses import dataclass, field
+
+import torch
+
+from pake.artifacts import Artifact
+from pake.errors import PakeError
+from pake.llc.env import LLCEnv, LLCEnvConfig
+from pake.mdp.curriculum import curriculum_factor
+from pake.rl.callbacks import CHECKPOINT_DIR, CURVE_FILE, TrainingCallback, load_checkpoint_state, save_checkpoint
+from pake.rl.ppo_config import PPOConfig
+from pake.robot import DEFAULT_SPEC, load_spec
+from stages.common import StageOptions, StageRun, resolve_config, summary_table
+
+KIND = "llc"
+POLICY_FILE = "policy.zip"
+NORMALIZER_FILE = "vecnormalize.pkl"
+
+
+@dataclass
+class LLCTrainConfig:
+    robot: str = DEFAULT_SPEC
+    seed: int = 0
+    env: LLCEnvConfig = field(default_factory=LLCEnvConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+
+    def validate(self) -> None:
+        p = self.ppo
+        if p.total_timesteps <= 0 or p.n_envs <= 0 or p.n_steps <= 0:
+            raise PakeError("ppo.total_timesteps, ppo.n_envs and ppo.n_steps must be positive")
+        if (p.n_envs * p.n_steps) % p.batch_size:
+            raise PakeError(
+                f"ppo.batch_size={p.batch_size}: must divide the rollout size n_envs × n_steps = {p.n_envs * p.n_steps}"
+            )
+
+
+PROFILES = {
+    "smoke": {
+        "ppo.total_timesteps": 2048,
+        "ppo.n_envs": 4,
+        "ppo.n_workers": 2,
+        "ppo.n_steps": 256,
+        "ppo.batch_size": 512,
+        "ppo.n_epochs": 2,
+        "ppo.checkpoint_every": 1,
+        "env.episode_s": 2.0,
+        "env.settle_s": 0.5,
+    },
+    "local": {},
+    # The paper pretrains for ≈ 9 B steps on a GPU (Sec. IV-A); here: many cores, many envs.
+    "paper": {
+        "ppo.total_timesteps": 9_000_000_000,
+        "ppo.n_envs": 256,
+        "ppo.n_workers": 16,
+        "ppo.n_steps": 128,
+        "ppo.batch_size": 8192,
+    },
+}
+
+
+def make_env(robot: str, env_cfg: LLCEnvConfig, index: int) -> LLCEnv:
+    return LLCEnv(load_spec(robot), env_cfg)
+
+
+def build_model(cfg: LLCTrainConfig, venv, tb_dir):
+    from stable_baselines3 import PPO
+
+    from pake.rl.policy import AsymmetricActorCriticPolicy
+
+    p = cfg.ppo
+    lr0, lr1 = p.learning_rate, p.lr_final
+    return PPO(
+        AsymmetricActorCriticPolicy,
+        venv,
+        learning_rate=lambda f: lr1 + (lr0 - lr1) * f,  # f: remaining progress 1 → 0
+        n_steps=p.n_steps,
+        batch_size=p.batch_size,
+        n_epochs=p.n_epochs,
+        gamma=p.gamma,
+        gae_lambda=p.gae_lambda,
+        clip_range=p.clip_range,
+        ent_coef=p.ent_coef,
+        vf_coef=p.vf_coef,
+        max_grad_norm=p.max_grad_norm,
+        target_kl=p.target_kl,
+        policy_kwargs={"pi": p.pi, "vf": p.vf, "log_std_init": p.log_std_init},
+        tensorboard_log=str(tb_dir),
+        seed=cfg.seed,
+        device="cpu",
+        verbose=0,
+    )
+
+
+def make_vec_env(cfg: LLCTrainConfig, norm_path=None):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from pake.rl.vec_env import BatchedSubprocVecEnv
+
+    p = cfg.ppo
+    venv = BatchedSubprocVecEnv(functools.partial(make_env, cfg.robot, cfg.env), p.n_envs, p.n_workers)
+    venv.seed(cfg.seed)
+    if norm_path is not None:
+        return VecNormalize.load(str(norm_path), venv)
+    return VecNormalize(venv, norm_obs=True, norm_reward=p.norm_reward, clip_obs=p.clip_obs, gamma=p.gamma)
+
+
+def run(opts: StageOptions, resume: bool = False) -> Artifact:
+    from stable_baselines3 import PPO
+
+    cfg: LLCTrainConfig = resolve_config(LLCTrainConfig, PROFILES, opts)
+    stage = StageRun(KIND, cfg, opts)
+    if (done := stage.existing()) is not None:
+        stage.console.print(f"[green]llc {stage.id} is up to date[/] ({done.path}); --force retrains it")
+        return done
+    builder = stage.begin(fresh=not resume)
+    root = builder.dir
+    state = load_checkpoint_state(root) if resume else None
+    if resume and state is None:
+        stage.log("--resume: no checkpoint in the partial directory; starting from scratch")
+    torch.set_num_threads(cfg.ppo.torch_threads)
+    p = cfg.ppo
+    batch = p.n_envs * p.n_steps
+    ck = root / CHECKPOINT_DIR
+    venv = make_vec_env(cfg, ck / "vecnormalize.pkl" if state else None)
+    try:
+        if state:
+            model = PPO.load(ck / "model.zip", env=venv, device="cpu")
+            model.tensorboard_log = str(root / "tb")
+            stage.log(f"resuming from step {state['num_timesteps']:,} ({state['wall_s']:.0f} s of training)")
+        else:
+            (root / CURVE_FILE).unlink(missing_ok=True)
+            model = build_model(cfg, venv, root / "tb")
+        wall0 = state["wall_s"] if state else 0.0
+        done_steps = state["num_timesteps"] if state else 0
+        remaining = max(p.total_timesteps - done_steps, 0)
+        stage.log(
+            f"training {remaining:,} env steps: {p.n_envs} envs on {p.n_workers} workers, rollout {batch:,}, "
+            f"actor {list(p.pi)}, critic {list(p.vf)}"
+        )
+        with stage.progress() as progress:
+            task = progress.add_task("train-llc", total=p.total_timesteps, completed=done_steps, rate="")
+            cb = TrainingCallback(
+                root,
+                functools.partial(curriculum_factor, cfg.env.curriculum),
+                batch,
+                p.checkpoint_every,
+                progress,
+                task,
+                wall_s0=wall0,
+            )
+            if remaining:
+                model.learn(remaining, callback=cb, reset_num_timesteps=state is None, tb_log_name="ppo")
+        save_checkpoint(model, root, cb.wall_s)
+        model.save(root / POLICY_FILE)
+        venv.save(str(root / NORMALIZER_FILE))
+    finally:
+        venv.close()
+    summary = cb.summary()
+    metrics = {"env_steps": int(model.num_timesteps), "wall_s": round(cb.wall_s, 1), **summary}
+    (root / "train_summary.json").write_text(json.dumps(metrics, indent=2))
+    shutil.rmtree(ck, ignore_errors=True)  # the final policy supersedes it
+    art = stage.commit(metrics)
+    rows = {"artifact": str(art.path), "env steps": metrics["env_steps"], "wall time [s]": metrics["wall_s"]}
+    rows.update({k: v for k, v in summary.items() if not k.startswith("term_")})
+    stage.console.print(summary_table(f"train-llc {art.id}", rows))
+    return art
