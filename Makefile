@@ -19,9 +19,9 @@ ROBOT := $(wildcard robot_description/*.toml robot_description/*.urdf)
 CORE := $(shell find pake pake_cli stages -name '*.py' 2>/dev/null)
 STAGE := --profile $(PROFILE) --artifacts-dir $(ARTIFACTS)
 
-.PHONY: all dataset test test-slow lint bench venv clean-venv
+.PHONY: all dataset llc test test-slow lint bench venv clean-venv
 
-all: dataset
+all: dataset llc
 
 venv: $(BIN)/.installed
 
@@ -36,6 +36,11 @@ $(BIN)/.installed: pyproject.toml
 dataset: $(STAMPS)/dataset
 $(STAMPS)/dataset: $(BIN)/.installed $(ROBOT) $(CORE)
 	$(PAKE) gen-dataset $(STAGE) --workers $(WORKERS) --stamp $@
+
+# The LLC trains for hours at the local profile; --resume continues an interrupted run.
+llc: $(STAMPS)/llc
+$(STAMPS)/llc: $(BIN)/.installed $(ROBOT) $(CORE)
+	$(PAKE) train-llc $(STAGE) --resume --stamp $@
 
 # ---- checks -------------------------------------------------------------------------------
 lint: $(BIN)/.installed

@@ -130,3 +130,21 @@ def resolve(cls: type[T], profiles: dict[str, dict[str, Any]], profile: str, ove
 
 def to_dict(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)
+
+
+def from_dict(cls: type[T], data: dict, source: str = "config") -> T:
+    """Rebuild a (nested) config dataclass from its :func:`to_dict` form, e.g. from a manifest."""
+    cfg = cls()
+    for key, value in _flatten(data):
+        set_key(cfg, key, value, source=source)
+    return cfg
+
+
+def _flatten(data: dict, prefix: str = "") -> list[tuple[str, Any]]:
+    out = []
+    for k, v in data.items():
+        if isinstance(v, dict):
+            out += _flatten(v, f"{prefix}{k}.")
+        else:
+            out.append((f"{prefix}{k}", v))
+    return out

@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from pake_cli import options as o
-from pake_cli.app import app
+from pake_cli.app import app, bench_app
 
 Threads = Annotated[
     Optional[int], typer.Option("--threads", help="torch threads [default: min(2, CPUs)]; not part of the id.")
@@ -42,3 +42,124 @@ def train_knf(
 
     art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), dataset, resume=resume, threads=threads)
     o.write_stamp(stamp, art.id)
+
+
+@app.command("eval-knf")
+def eval_knf(
+    knf: Annotated[str, typer.Option("--knf", help="knf artifact id or path, or a knf.pt file.")],
+    profile: o.Profile = "local",
+    artifacts_dir: o.ArtifactsDir = None,
+    seed: o.Seed = None,
+    set_: o.Set = None,
+    out_dir: Annotated[
+        Optional[Path], typer.Option("--out", help="Output folder [default: <artifacts>/reports/<id>/eval-knf].")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as one JSON object on stdout.")] = False,
+) -> None:
+    """Accuracy, limits, diversity and speed of a KNF on held-out poses (IKFlow protocol), ± refinement.
+
+    500 poses × 50 samples for each latent mode: z = 0, Gaussian × 0.75, 0.7·tanh(N(0, I)). Writes
+    eval_knf.json, errors.png and redundancy.png.
+    """
+    import json
+
+    from pake_cli.app import out
+    from stages import eval_knf as stage
+
+    opts = o.stage_options(profile, artifacts_dir, seed, set_, False)
+    result, where = stage.run(opts, knf, out_dir)
+    if as_json:
+        print(json.dumps(result))
+        return
+    out.print(stage_table(result))
+    for f in result["files"] + [stage.RESULT_FILE]:
+        out.print(f"wrote {where / f}", soft_wrap=True)
+
+
+def stage_table(result: dict):
+    from rich.table import Table
+
+    table = Table(title=f"eval-knf {result['knf']}  ({result['protocol']['poses']} poses × "
+                  f"{result['protocol']['samples_per_pose']} samples)")  # fmt: skip
+    cols = ("latent", "variant", "pos mean / median / p90 [mm]", "rot mean / median / p90 [deg]",
+            "outside limits [%]", "diversity torso / arm", "ms / 1000")  # fmt: skip
+    for c in cols:
+        table.add_column(c, justify="left" if c in ("latent", "variant") else "right")
+    for name, entry in result["modes"].items():
+        for variant in [k for k in entry if k not in ("latent", "scale")]:
+            e = entry[variant]
+            p, r, d = e["pos_mm"], e["rot_deg"], e["diversity"]
+            table.add_row(
+                name,
+                variant,
+                f"{p['mean']:.2f} / {p['median']:.2f} / {p['p90']:.2f}",
+                f"{r['mean']:.3f} / {r['median']:.3f} / {r['p90']:.3f}",
+                f"{e['outside_limits_pct']:.2f}",
+                f"{d['torso']:.3f} / {d['arm']:.3f}",
+                f"{e['ms_per_1000']:.1f}",
+            )
+    return table
+
+
+@app.command("sample-knf")
+def sample_knf(
+    knf: Annotated[str, typer.Option("--knf", help="knf artifact id or path, or a knf.pt file.")],
+    poses: Annotated[Path, typer.Option("--poses", help="(M, 7) .npy of (x, y, z, qw, qx, qy, qz) in H.")],
+    n: Annotated[int, typer.Option("--n", help="Samples per pose.")] = 10,
+    out_path: Annotated[Path, typer.Option("--out", help="Output .npy: (M, n, 9) float32 partial references.")] = Path(
+        "refs.npy"
+    ),
+    latent: Annotated[str, typer.Option(help="zero | gaussian | tanh (0.7·tanh(N(0, I)), Eq. 1) | uniform.")] = "tanh",
+    scale: Annotated[
+        Optional[float], typer.Option(help="Latent scale [default: 0.75 gaussian, 0.7 tanh/uniform].")
+    ] = None,
+    refine: Annotated[int, typer.Option("--refine", help="Damped-least-squares steps on each reference.")] = 0,
+    clamp: Annotated[bool, typer.Option("--clamp/--no-clamp", help="Clip to the spec's limits.")] = True,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the latent draws.")] = 0,
+    artifacts_dir: o.ArtifactsDir = None,
+) -> None:
+    """Partial references for given EE poses: (M, 7) poses → (M, n, 9) in the DESIGN.md order."""
+    import numpy as np
+    import torch
+
+    from pake.errors import PakeError
+    from pake.knf import Knf, check_poses
+    from pake.knf.decode import DEFAULT_SCALE
+    from pake_cli.app import out
+
+    if latent not in DEFAULT_SCALE:
+        raise PakeError(f"--latent {latent!r}: expected one of {list(DEFAULT_SCALE)}")
+    if n <= 0:
+        raise PakeError(f"--n {n}: expected a positive number of samples")
+    if refine < 0:
+        raise PakeError(f"--refine {refine}: expected >= 0")
+    try:
+        arr = np.load(poses, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise PakeError(f"--poses {poses}: cannot read a .npy array ({exc})") from None
+    target = check_poses(arr, f"--poses {poses}")
+    model = Knf.load(knf, o.artifacts_root(artifacts_dir))
+    torch.set_num_threads(2)
+    gen = torch.Generator().manual_seed(seed)
+    refs = model.sample(target.float(), n, latent=latent, scale=scale, clamp=clamp, refine=refine, generator=gen)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    np.save(out_path, refs.numpy().astype(np.float32))
+    out.print(f"wrote {out_path}: {tuple(refs.shape)} partial references", soft_wrap=True)
+
+
+@bench_app.command("knf")
+def bench_knf(
+    as_json: Annotated[bool, typer.Option("--json", help="Print exactly one JSON object on stdout.")] = False,
+    knf: Annotated[
+        Optional[str], typer.Option("--knf", help="knf artifact or knf.pt [default: an untrained local-profile flow].")
+    ] = None,
+    artifacts_dir: o.ArtifactsDir = None,
+    seconds: Annotated[float, typer.Option(help="Timing window per measurement [s].")] = 3.0,
+    threads: Annotated[int, typer.Option(help="torch threads.")] = 2,
+) -> None:
+    """KNF training samples/s (bf16 vs float32) and decode / refine throughput at batch 64 and 65536."""
+    from pake.bench.knf import bench_knf as run_bench
+    from pake.bench.report import emit
+    from pake_cli.app import err, out
+
+    emit(run_bench(knf, str(o.artifacts_root(artifacts_dir)), seconds, threads), as_json, out, err)

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from pathlib import Path
+from typing import Annotated, Optional
 
 import typer
 
+from pake.errors import PakeError
 from pake_cli import options as o
 from pake_cli.app import app, bench_app, err, out
 
@@ -46,3 +48,119 @@ def bench_sim(
     from pake.bench.sim import bench_sim as run_bench
 
     emit(run_bench(seconds, n_envs, workers, ppo_iterations), as_json, out, err)
+
+
+@app.command("eval-llc")
+def eval_llc(
+    llc: Annotated[str, typer.Option("--llc", help="LLC artifact id or path.")],
+    episodes: Annotated[int, typer.Option(help="Seeded episodes (ignored with --commands).")] = 200,
+    commands: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--commands", help="CSV/JSON rows of vx, vy, wz, h, roll, pitch (+ joint1..joint6), one per episode."
+        ),
+    ] = None,
+    seed: o.Seed = None,
+    workers: Annotated[int, typer.Option("--workers", "-j", help="Worker processes.")] = 2,
+    artifacts_dir: o.ArtifactsDir = None,
+    robot: Annotated[
+        str, typer.Option(help="Robot spec the LLC was trained for.")
+    ] = "robot_description/aliengo_z1.toml",
+    out_dir: Annotated[
+        Optional[Path], typer.Option("--out", help="Output folder [default: <artifacts>/reports/eval-llc-<id>].")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON on stdout.")] = False,
+) -> None:
+    """Evaluate an LLC: tracking errors (after 2 s settling), fall rate and power over seeded episodes."""
+    import json
+
+    from rich.table import Table
+
+    from pake.artifacts import ArtifactStore
+    from stages.eval_llc import evaluate
+
+    store = ArtifactStore(o.artifacts_root(artifacts_dir))
+    res = evaluate(llc, store, robot, episodes, seed or 0, workers, commands, out_dir, err)
+    if as_json:
+        print(json.dumps(res))
+        return
+    table = Table(title=f"eval-llc {res['llc']}: {res['episodes']} episodes, fall rate {res['fall_rate']:.1%}")
+    for col in ("error", "unit", "mean ± std", "median", "p90"):
+        table.add_column(col)
+    for k, s in res["errors"].items():
+        if s["mean"] is None:
+            table.add_row(k, s["unit"], "n/a", "", "")
+            continue
+        table.add_row(k, s["unit"], f"{s['mean']:.3f} ± {s['std']:.3f}", f"{s['median']:.3f}", f"{s['p90']:.3f}")
+    p = res["power_w"]
+    table.add_row("power |τ·q̇|", "W", f"{p['mean']:.1f} ± {p['std']:.1f}", f"{p['median']:.1f}", f"{p['p90']:.1f}")
+    out.print(table)
+    for f in res["outputs"]:
+        out.print(f"wrote {f}", soft_wrap=True)
+
+
+def _command(vx, vy, wz, h, roll, pitch) -> dict | None:
+    given = [v is not None for v in (vx, vy, wz, h, roll, pitch)]
+    if not any(given):
+        return None
+    if not all(given):
+        raise PakeError("--vx/--vy/--wz/--h/--roll/--pitch: give all six or none (none samples a command)")
+    return {"vel": [vx, vy, wz], "base": [h, roll, pitch]}
+
+
+Vx = Annotated[Optional[float], typer.Option("--vx", help="Forward velocity command [m/s] (heading frame).")]
+Vy = Annotated[Optional[float], typer.Option("--vy", help="Lateral velocity command [m/s].")]
+Wz = Annotated[Optional[float], typer.Option("--wz", help="Yaw-rate command [rad/s].")]
+H = Annotated[Optional[float], typer.Option("--h", help="Torso height command [m].")]
+Roll = Annotated[Optional[float], typer.Option("--roll", help="Torso roll command [rad].")]
+Pitch = Annotated[Optional[float], typer.Option("--pitch", help="Torso pitch command [rad].")]
+Robot = Annotated[str, typer.Option(help="Robot spec the policy was trained for.")]
+
+
+@app.command("render")
+def render(
+    llc: Annotated[str, typer.Option("--llc", help="LLC artifact id or path.")],
+    out_file: Annotated[Path, typer.Option("--out", help="Output .gif or .mp4.")] = Path("llc.gif"),
+    seconds: Annotated[float, typer.Option(help="Duration [s].")] = 6.0,
+    fps: Annotated[int, typer.Option(help="Frames per second of the video.")] = 20,
+    seed: o.Seed = None,
+    artifacts_dir: o.ArtifactsDir = None,
+    robot: Robot = "robot_description/aliengo_z1.toml",
+    vx: Vx = None,
+    vy: Vy = None,
+    wz: Wz = None,
+    h: H = None,
+    roll: Roll = None,
+    pitch: Pitch = None,
+) -> None:
+    """Render a policy headless (TinyRenderer) to a GIF/MP4, with the commands overlaid."""
+    from pake.artifacts import ArtifactStore
+    from stages.render import render_llc
+
+    store = ArtifactStore(o.artifacts_root(artifacts_dir))
+    path = render_llc(llc, store, robot, out_file, seconds, fps, seed or 0, _command(vx, vy, wz, h, roll, pitch))
+    out.print(f"wrote {path}", soft_wrap=True)
+
+
+@app.command("play")
+def play(
+    llc: Annotated[str, typer.Option("--llc", help="LLC artifact id or path.")],
+    gui: Annotated[bool, typer.Option("--gui", help="Open a PyBullet window (required: play is interactive).")] = False,
+    seed: o.Seed = None,
+    artifacts_dir: o.ArtifactsDir = None,
+    robot: Robot = "robot_description/aliengo_z1.toml",
+    vx: Vx = None,
+    vy: Vy = None,
+    wz: Wz = None,
+    h: H = None,
+    roll: Roll = None,
+    pitch: Pitch = None,
+) -> None:
+    """Run a policy live in a PyBullet window (Ctrl-C to quit)."""
+    from pake.artifacts import ArtifactStore
+    from stages.render import play_llc
+
+    if not gui:
+        raise PakeError("play: pass --gui (a window is needed); for a headless video use `pake render`")
+    store = ArtifactStore(o.artifacts_root(artifacts_dir))
+    play_llc(llc, store, robot, seed or 0, _command(vx, vy, wz, h, roll, pitch))

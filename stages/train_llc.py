@@ -18,6 +18,7 @@ import torch
 from pake.artifacts import Artifact
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
+from pake.llc.policy import NORMALIZER_FILE, POLICY_FILE
 from pake.mdp.curriculum import curriculum_factor
 from pake.rl.callbacks import CHECKPOINT_DIR, CURVE_FILE, TrainingCallback, load_checkpoint_state, save_checkpoint
 from pake.rl.ppo_config import PPOConfig
@@ -25,8 +26,6 @@ from pake.robot import DEFAULT_SPEC, load_spec
 from stages.common import StageOptions, StageRun, resolve_config, summary_table
 
 KIND = "llc"
-POLICY_FILE = "policy.zip"
-NORMALIZER_FILE = "vecnormalize.pkl"
 
 
 @dataclass

@@ -30,6 +30,8 @@ DEFAULT_SCALE = {"zero": 0.0, "gaussian": 0.75, "tanh": 0.7, "uniform": 0.7}
 
 def draw_latent(mode: Latent, shape: tuple[int, ...], scale: float | None, gen: torch.Generator | None) -> torch.Tensor:
     """Latent vectors: zero, scale·N(0, I), scale·tanh(N(0, I)) (Eq. 1 with a ~ N(0, I)), or U(−scale, scale)."""
+    if mode not in DEFAULT_SCALE:
+        raise PakeError(f"latent {mode!r}: expected one of {list(DEFAULT_SCALE)}")
     s = DEFAULT_SCALE[mode] if scale is None else scale
     if mode == "zero":
         return torch.zeros(shape)
@@ -37,9 +39,7 @@ def draw_latent(mode: Latent, shape: tuple[int, ...], scale: float | None, gen: 
         return s * torch.randn(shape, generator=gen)
     if mode == "tanh":
         return s * torch.tanh(torch.randn(shape, generator=gen))
-    if mode == "uniform":
-        return s * (2.0 * torch.rand(shape, generator=gen) - 1.0)
-    raise PakeError(f"latent {mode!r}: expected one of {list(DEFAULT_SCALE)}")
+    return s * (2.0 * torch.rand(shape, generator=gen) - 1.0)
 
 
 class Knf:

@@ -47,7 +47,7 @@ class GlowCoupling(nn.Module):
         self.net2 = coefficient_net(self.d2 + cond_dim, 2 * self.d1, hidden, n_hidden)
 
     def _st(self, net: nn.Module, u: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        s, t = net(torch.cat((u, c), dim=-1)).float().chunk(2, dim=-1)
+        s, t = net(torch.cat((u, c), dim=-1)).to(u.dtype).chunk(2, dim=-1)  # bf16 autocast → x dtype
         return self.clamp * ATAN_GAIN * torch.atan(s), t
 
     def forward(self, x: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

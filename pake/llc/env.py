@@ -47,7 +47,7 @@ class LLCEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
 
     def __init__(self, spec: RobotSpec, cfg: LLCEnvConfig, render_mode: str | None = None):
-        self.spec, self.cfg, self.render_mode = spec, cfg, render_mode
+        self.robot, self.cfg, self.render_mode = spec, cfg, render_mode
         self.world = SimWorld(spec, cfg.world, cfg.terminations.fall_contact_links)
         self.sampler = CommandSampler(spec, cfg.commands)
         self.reward = Reward(cfg.rewards)
@@ -82,17 +82,17 @@ class LLCEnv(gym.Env):
         rng = self.np_random
         options = options or {}
         self.cmd = options.get("commands") or self.sampler.sample(rng, progress(self.cfg.curriculum, self.lam))
-        self.rand = sample_randomization(rng, self.cfg.randomization, len(self.spec.actuated))
+        self.rand = sample_randomization(rng, self.cfg.randomization, len(self.robot.actuated))
         self.world.set_ground_friction(self.rand.ground_friction)
         self.world.set_joint_friction(self.rand.joint_friction)
-        legs = self.spec.nominal_legs + rng.normal(0.0, self.cfg.init_joint_noise, self.n_legs)
-        self.q_nominal = np.concatenate((self.spec.nominal_legs, self.cmd.arm))
+        legs = self.robot.nominal_legs + rng.normal(0.0, self.cfg.init_joint_noise, self.n_legs)
+        self.q_nominal = np.concatenate((self.robot.nominal_legs, self.cmd.arm))
         yaw = rng.uniform(-np.pi, np.pi)
         quat = np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
         self.world.reset(
-            np.array([0.0, 0.0, self.spec.nominal_base_height]), quat, np.concatenate((legs, self.cmd.arm))
+            np.array([0.0, 0.0, self.robot.nominal_base_height]), quat, np.concatenate((legs, self.cmd.arm))
         )
-        self.q_target = np.concatenate((self.spec.nominal_legs, self.cmd.arm))
+        self.q_target = np.concatenate((self.robot.nominal_legs, self.cmd.arm))
         state = self.world.state()
         self.feet.reset(state.foot_contact)
         self.actions = np.zeros((self.cfg.obs.action_history, self.n_legs))
@@ -104,7 +104,7 @@ class LLCEnv(gym.Env):
 
     def step(self, action: np.ndarray):
         a = np.clip(np.asarray(action, dtype=np.float64), -self.cfg.action_clip, self.cfg.action_clip)
-        self.q_target[: self.n_legs] = self.spec.nominal_legs + self.cfg.action_scale * a
+        self.q_target[: self.n_legs] = self.robot.nominal_legs + self.cfg.action_scale * a
         tau_ff = self._arm_gravity_ff()
         qd_prev = self.ctx.state.qd
         power = self.world.step(self.q_target, tau_ff)
@@ -138,9 +138,9 @@ class LLCEnv(gym.Env):
         )
 
     def _arm_gravity_ff(self) -> np.ndarray | None:
-        if not self.spec.arm_gravity_compensation:
+        if not self.robot.arm_gravity_compensation:
             return None
-        ff = np.zeros(len(self.spec.actuated))
+        ff = np.zeros(len(self.robot.actuated))
         ff[self.n_legs :] = self.world.gravity_torques()[self.n_legs :]
         return ff
 

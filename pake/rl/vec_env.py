@@ -115,7 +115,7 @@ class BatchedSubprocVecEnv(VecEnv):
         probe = env_fn(-1)  # spaces only
         obs_space, act_space = probe.observation_space, probe.action_space
         probe.close()
-        super().__init__(n_envs, obs_space, act_space)
+        self.num_envs = n_envs
         self.keys = list(obs_space.spaces)
         self.buffers = {
             "obs": {k: _shared((n_envs, *obs_space[k].shape), np.float32) for k in self.keys},
@@ -141,6 +141,7 @@ class BatchedSubprocVecEnv(VecEnv):
                 self.procs.append(proc)
         self.groups = groups
         self.closed = False
+        super().__init__(n_envs, obs_space, act_space)  # after the workers: it queries their render_mode
 
     # ---- VecEnv API --------------------------------------------------------------------
     def _broadcast(self, cmd: str, data: Any = None) -> list:

@@ -103,6 +103,8 @@ class SimWorld:
             p.resetJointState(self.body, jid, float(v), 0.0, physicsClientId=self.cid)
         self._tau[:] = 0.0
         self._q = [float(v) for v in q]
+        # Contacts are otherwise those of the last step before the reset.
+        p.performCollisionDetection(physicsClientId=self.cid)
 
     # ---- stepping ---------------------------------------------------------------------
     def gravity_torques(self) -> np.ndarray:

@@ -1,0 +1,163 @@
+"""``pake eval-knf``: a KNF's accuracy, diversity and speed by the IKFlow protocol (reference/knf.md §7).
+
+Held-out poses are FK images of fresh uniform references (a seed stream no dataset uses), not
+training data. For each latent mode — z = 0 (the paper's (−)HLC ablation), Gaussian × 0.75
+(IKFlow's evaluation scale) and 0.7·tanh(N(0, I)) (paper Eq. 1 with a Gaussian action) — it
+reports FK position / rotation errors, the share of solutions outside the limits before
+clamping, diversity per block and the time per 1000 solutions, each without and with
+refinement. Writes ``eval_knf.json`` and PNGs; not an artifact (like ``dataset inspect``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from pake.artifacts import ArtifactStore
+from pake.dataset.sampling import chunk_seed, sample_uniform
+from pake.errors import PakeError
+from pake.knf import metrics as M
+from pake.knf import plots
+from pake.knf.decode import Knf, draw_latent
+from pake.robot import DEFAULT_SPEC, load_spec
+from stages.common import StageOptions, resolve_config
+
+RESULT_FILE = "eval_knf.json"
+EVAL_STREAM = 7_777_777  # spawn key of the held-out poses: disjoint from every dataset shard index
+DEG = 57.29577951308232
+# (name, latent mode, scale): reference/knf.md §7 and the issue's protocol.
+MODES = (("z0", "zero", 0.0), ("gauss0.75", "gaussian", 0.75), ("tanh0.7", "tanh", 0.7))
+
+
+@dataclass
+class EvalKnfConfig:
+    robot: str = DEFAULT_SPEC
+    seed: int = 0
+    n_poses: int = 500  # IKFlow protocol: 500 poses × 50 solutions
+    n_samples: int = 50
+    refine: int = 3  # DLS steps of the refined variant
+    damping: float = 1e-3
+    timing_poses: int = 20  # timing: timing_poses × n_samples solutions per call, best of timing_repeats
+    timing_repeats: int = 5
+    plot_samples: int = 40  # solutions drawn in the redundancy figure
+    threads: int = 2
+
+    def validate(self) -> None:
+        for key in ("n_poses", "n_samples", "timing_poses", "timing_repeats", "plot_samples", "threads"):
+            if getattr(self, key) <= 0:
+                raise PakeError(f"{key}={getattr(self, key)}: expected a positive integer")
+        if self.n_samples < 2:
+            raise PakeError(f"n_samples={self.n_samples}: diversity needs at least 2 samples per pose")
+        if self.refine < 0:
+            raise PakeError(f"refine={self.refine}: expected >= 0")
+
+
+PROFILES = {"smoke": {"n_poses": 40, "n_samples": 8, "timing_poses": 10, "timing_repeats": 2, "plot_samples": 16},
+            "local": {}, "paper": {"n_poses": 1000, "n_samples": 250}}  # fmt: skip
+
+
+def heldout_poses(knf: Knf, n: int, seed: int) -> torch.Tensor:
+    """FK poses (n, 7) of fresh uniform references, float64."""
+    low, high = knf.low.double(), knf.high.double()
+    q = sample_uniform(low, high, n, chunk_seed(seed, EVAL_STREAM, 0))
+    return knf.chain.pose(q)
+
+
+def _time_per_1000(fn, n_solutions: int, repeats: int) -> float:
+    fn()  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best / n_solutions * 1000 * 1000  # ms per 1000 solutions
+
+
+def _errors(knf: Knf, q: torch.Tensor, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    pos, rot = M.pose_errors(knf.chain, q.reshape(-1, knf.ref_dim), poses)
+    return pos * 1e3, rot * DEG
+
+
+def evaluate(knf: Knf, cfg: EvalKnfConfig, out_dir: Path, name: str) -> dict:
+    """Run the protocol on ``knf``; writes the JSON and PNGs into ``out_dir``; returns the result."""
+    torch.set_num_threads(cfg.threads)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    poses = heldout_poses(knf, cfg.n_poses, cfg.seed)
+    rep = poses.repeat_interleave(cfg.n_samples, dim=0)
+    blocks = {"torso": slice(0, 3), "arm": slice(3, knf.ref_dim)}
+    low, high = knf.low, knf.high
+    result: dict = {
+        "knf": name,
+        "protocol": {
+            "poses": cfg.n_poses,
+            "samples_per_pose": cfg.n_samples,
+            "refine_steps": cfg.refine,
+            "poses_from": "FK of fresh uniform references (not training data)",
+            "seed": cfg.seed,
+            "errors": "position ‖p − p*‖ [mm], geodesic rotation angle [deg], FK in float64",
+            "diversity": "mean pairwise distance of a pose's solutions, in normalised units ([-1, 1] per coordinate)",
+            "timing": f"best of {cfg.timing_repeats} calls of {cfg.timing_poses} poses × {cfg.n_samples} solutions, "
+            f"{cfg.threads} thread(s), float32",
+        },
+        "modes": {},
+    }
+    hist: dict[str, dict] = {}
+    gen = torch.Generator().manual_seed(chunk_seed(cfg.seed, EVAL_STREAM, 1))
+    t_poses = rep[: cfg.timing_poses * cfg.n_samples].float()
+    n_t = len(t_poses)
+    for mode_name, mode, scale in MODES:
+        z = draw_latent(mode, (len(rep), knf.latent_dim), scale, gen)
+        raw = knf.decode(z, rep.float(), clamp=False)
+        clamped = raw.clamp(low, high)
+        refined = knf.refine(clamped.double(), rep, cfg.refine, cfg.damping).float() if cfg.refine else clamped
+        z_t = z[:n_t]
+        entry = {"latent": mode, "scale": scale}
+        for variant, q in (("plain", clamped), (f"refine{cfg.refine}", refined)):
+            pos, rot = _errors(knf, q, rep)
+            qn = knf.norm.x_from_q(q).reshape(cfg.n_poses, cfg.n_samples, knf.ref_dim)
+            k = cfg.refine if variant != "plain" else 0
+            entry[variant] = {
+                "pos_mm": M.stats(pos),
+                "rot_deg": M.stats(rot),
+                "outside_limits_pct": 100 * M.outside_limits(raw if k == 0 else q, low, high),
+                "diversity": M.diversity(qn, blocks),
+                "ms_per_1000": _time_per_1000(lambda k=k: knf.decode(z_t, t_poses, refine=k), n_t, cfg.timing_repeats),
+            }
+            hist.setdefault(mode_name, {})["pos_mm" + ("_refined" if k else "")] = pos.numpy()
+            hist[mode_name]["rot_deg" + ("_refined" if k else "")] = rot.numpy()
+        entry["plain"]["outside_limits_note"] = "before clamping"
+        result["modes"][mode_name] = entry
+
+    files = [plots.error_histograms(hist, out_dir / "errors.png")]
+    one = poses[:1].repeat(cfg.plot_samples, 1)
+    z = draw_latent("tanh", (cfg.plot_samples, knf.latent_dim), 0.7, gen)
+    q_one = knf.decode(z, one.float(), refine=cfg.refine)
+    files.append(
+        plots.redundancy(
+            knf.chain,
+            q_one.numpy(),
+            poses[0, :3].numpy(),
+            knf.spec.ref_names,
+            out_dir / "redundancy.png",
+            f"{cfg.plot_samples} KNF solutions for one held-out pose (0.7·tanh latent, refine {cfg.refine})",
+        )
+    )
+    result["files"] = [f.name for f in files]
+    (out_dir / RESULT_FILE).write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def run(opts: StageOptions, knf_ref: str, out_dir: Path | None = None) -> tuple[dict, Path]:
+    """Evaluate a knf artifact (id or path) or a ``knf.pt`` file; returns (result, output dir)."""
+    cfg: EvalKnfConfig = resolve_config(EvalKnfConfig, PROFILES, opts)
+    spec = load_spec(cfg.robot)
+    store = ArtifactStore(opts.artifacts_dir)
+    knf = Knf.load(knf_ref, opts.artifacts_dir, spec)
+    path = Path(knf_ref)
+    name = path.stem if path.is_file() else store.resolve(knf_ref, "knf").name
+    out_dir = out_dir or store.root / "reports" / name / "eval-knf"
+    return evaluate(knf, cfg, out_dir, name), out_dir

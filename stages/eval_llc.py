@@ -1,0 +1,172 @@
+"""``pake eval-llc``: seeded episodes over the full command ranges (or a commands file).
+
+Reports mean ± std (and median, p90) across episodes of the planar-velocity, yaw-rate, height,
+roll and pitch tracking errors, each an episode mean after the settling time (DESIGN.md §5), the
+fall rate and the mean mechanical power Σ|τ·q̇|; writes JSON, a per-episode CSV and a PNG of one
+episode's time series.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import multiprocessing as mp
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from pake.artifacts import ArtifactStore
+from pake.config import from_dict
+from pake.errors import PakeError
+from pake.llc.commands_file import load_commands
+from pake.llc.env import LLCEnv, LLCEnvConfig
+from pake.llc.policy import LLCPolicy
+from pake.mdp.commands import Commands, CommandSampler
+from pake.robot import load_spec
+
+ERRORS = ("vel_xy", "yaw_rate", "height", "roll", "pitch")
+UNITS = {"vel_xy": "m/s", "yaw_rate": "rad/s", "height": "m", "roll": "rad", "pitch": "rad"}
+
+
+def resolve_llc(ref: str, store: ArtifactStore, robot_hash: str) -> tuple[Path, dict]:
+    """An LLC artifact (id or path, hash-checked) → its directory and resolved config."""
+    art = store.load(ref, "llc", robot_hash=robot_hash)
+    return art.path, art.config
+
+
+def _run_episodes(job: tuple) -> list[dict]:
+    llc_dir, robot, env_cfg, items, trace_index = job
+    import torch
+
+    torch.set_num_threads(1)
+    policy = LLCPolicy.load(llc_dir)
+    env = LLCEnv(load_spec(robot), env_cfg)
+    env.set_curriculum(1.0)
+    records = []
+    for index, seed, cmd in items:
+        obs, _ = env.reset(seed=seed, options={"commands": cmd})
+        trace = [] if index == trace_index else None
+        while True:
+            obs, _, terminated, truncated, info = env.step(policy(obs))
+            if trace is not None:
+                c = env.ctx
+                trace.append(
+                    [env.t * env.cfg.world.control_dt, *c.lin_vel_h[:2], c.ang_vel_h[2], c.height, c.roll, c.pitch]
+                )
+            if terminated or truncated:
+                break
+        ep = info["llc_episode"]
+        rec = {
+            "episode": index,
+            "seed": seed,
+            **dict(zip(("vx", "vy", "wz"), cmd.vel.tolist())),
+            **dict(zip(("h", "roll_cmd", "pitch_cmd"), cmd.base.tolist())),
+            **{f"err_{k}": ep["errors"][k] for k in ERRORS},
+            "fell": ep["fell"],
+            "length": ep["length"],
+            "power": ep["power"],
+        }
+        if trace is not None:
+            rec["trace"] = trace
+        records.append(rec)
+    env.close()
+    return records
+
+
+def stats(values: np.ndarray) -> dict:
+    v = values[~np.isnan(values)]
+    if not len(v):
+        return {"mean": None, "std": None, "median": None, "p90": None, "n": 0}
+    return {
+        "mean": float(v.mean()),
+        "std": float(v.std()),
+        "median": float(np.median(v)),
+        "p90": float(np.percentile(v, 90)),
+        "n": int(len(v)),
+    }
+
+
+def evaluate(
+    llc_ref: str,
+    store: ArtifactStore,
+    robot: str,
+    episodes: int,
+    seed: int,
+    workers: int,
+    commands_file: Path | None,
+    out_dir: Path | None,
+    console,
+) -> dict:
+    if episodes <= 0:
+        raise PakeError(f"--episodes {episodes}: expected a positive number")
+    spec = load_spec(robot)
+    llc_dir, llc_cfg = resolve_llc(llc_ref, store, spec.hash)
+    env_cfg = from_dict(LLCEnvConfig, llc_cfg["env"], source=f"llc {llc_dir} config:")
+    # Full command ranges, uniformly (no standing share): the evaluation distribution.
+    env_cfg = replace(env_cfg, commands=replace(env_cfg.commands, standing_prob=0.0))
+    sampler = CommandSampler(spec, env_cfg.commands)
+    if commands_file is not None:
+        cmds: list[Commands] = load_commands(commands_file, sampler)
+        episodes = len(cmds)
+    else:
+        rng = np.random.default_rng(seed)
+        cmds = [sampler.sample(rng, progress=1.0) for _ in range(episodes)]
+    items = [(i, seed * 100_003 + i, c) for i, c in enumerate(cmds)]
+    jobs = [(llc_dir, robot, env_cfg, items[w::workers], 0) for w in range(workers) if items[w::workers]]
+    console.print(
+        f"evaluating {llc_dir.name}: {episodes} episodes of {env_cfg.episode_s:.0f} s on {len(jobs)} worker(s)"
+    )
+    if len(jobs) == 1:
+        results = [_run_episodes(jobs[0])]
+    else:
+        ctx = mp.get_context("fork" if sys.platform == "linux" else "spawn")
+        with ctx.Pool(len(jobs)) as pool:
+            results = pool.map(_run_episodes, jobs)
+    records = sorted((r for group in results for r in group), key=lambda r: r["episode"])
+    trace = next(r.pop("trace") for r in records if "trace" in r)
+    summary = {
+        "llc": llc_dir.name,
+        "episodes": episodes,
+        "seed": seed,
+        "commands": str(commands_file) if commands_file else "uniform over the full command ranges",
+        "settle_s": env_cfg.settle_s,
+        "episode_s": env_cfg.episode_s,
+        "errors": {k: {**stats(np.array([r[f"err_{k}"] for r in records], float)), "unit": UNITS[k]} for k in ERRORS},
+        "fall_rate": float(np.mean([r["fell"] for r in records])),
+        "power_w": stats(np.array([r["power"] for r in records], float)),
+    }
+    out_dir = out_dir or store.root / "reports" / f"eval-llc-{llc_dir.name}"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "eval_llc.json").write_text(json.dumps(summary, indent=2) + "\n")
+    with open(out_dir / "episodes.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(records[0]))
+        w.writeheader()
+        w.writerows(records)
+    plot_trace(np.array(trace), cmds[0], out_dir / "episode0.png", env_cfg.settle_s)
+    summary["outputs"] = [str(out_dir / n) for n in ("eval_llc.json", "episodes.csv", "episode0.png")]
+    return summary
+
+
+def plot_trace(trace: np.ndarray, cmd: Commands, path: Path, settle_s: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = ["vx [m/s]", "vy [m/s]", "wz [rad/s]", "height [m]", "roll [rad]", "pitch [rad]"]
+    targets = [*cmd.vel, *cmd.base]
+    fig, axes = plt.subplots(2, 3, figsize=(13, 6), sharex=True)
+    for i, ax in enumerate(axes.flat):
+        ax.plot(trace[:, 0], trace[:, i + 1], label="actual")
+        ax.axhline(targets[i], color="tab:red", ls="--", label="command")
+        ax.axvspan(0, settle_s, color="0.9", label="settling")
+        ax.set_title(names[i])
+        ax.grid(alpha=0.3)
+    axes[1, 0].set_xlabel("time [s]")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle("LLC tracking, episode 0 (heading frame)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

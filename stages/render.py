@@ -1,0 +1,80 @@
+"""``pake render`` / ``pake play``: watch a policy — a GIF/MP4 headless, or a live PyBullet window."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from pake.artifacts import ArtifactStore
+from pake.config import from_dict
+from pake.errors import PakeError
+from pake.llc.env import LLCEnv, LLCEnvConfig
+from pake.llc.policy import LLCPolicy
+from pake.mdp.commands import Commands, CommandSampler
+from pake.robot import load_spec
+
+
+def _setup(llc_ref: str, store: ArtifactStore, robot: str, gui: bool, command: dict | None, seed: int):
+    spec = load_spec(robot)
+    art = store.load(llc_ref, "llc", robot_hash=spec.hash)
+    cfg = from_dict(LLCEnvConfig, art.config["env"], source=f"llc {art.path} config:")
+    cfg = replace(cfg, world=replace(cfg.world, gui=gui), commands=replace(cfg.commands, standing_prob=0.0))
+    env = LLCEnv(spec, cfg)
+    env.set_curriculum(1.0)
+    sampler = CommandSampler(spec, cfg.commands)
+    if command:
+        cmd = Commands(vel=np.array(command["vel"]), base=np.array(command["base"]), arm=spec.nominal_arm.copy())
+        sampler.set_ee_target(cmd)
+    else:
+        cmd = sampler.sample(np.random.default_rng(seed), progress=1.0)
+    return env, LLCPolicy.load(art.path), cmd
+
+
+def render_llc(
+    llc_ref: str, store: ArtifactStore, robot: str, out: Path, seconds: float, fps: int, seed: int, command: dict | None
+) -> Path:
+    import imageio.v2 as imageio
+
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise PakeError(f"--out {out}: expected a .gif or .mp4 file")
+    env, policy, cmd = _setup(llc_ref, store, robot, False, command, seed)
+    obs, _ = env.reset(seed=seed, options={"commands": cmd})
+    every = max(1, round(1.0 / (fps * env.cfg.world.control_dt)))
+    frames = []
+    for t in range(int(seconds / env.cfg.world.control_dt)):
+        obs, _, terminated, truncated, _ = env.step(policy(obs))
+        if t % every == 0:
+            frames.append(env.render())
+        if terminated or truncated:
+            break
+    env.close()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.stem + ".tmp" + out.suffix)
+    if out.suffix.lower() == ".gif":
+        imageio.mimsave(tmp, frames, duration=1000.0 / fps, loop=0)
+    else:
+        imageio.mimsave(tmp, frames, fps=fps)
+    tmp.rename(out)
+    return out
+
+
+def play_llc(llc_ref: str, store: ArtifactStore, robot: str, seed: int, command: dict | None) -> None:
+    """Run the policy in real time in a PyBullet window, resampling commands each episode."""
+    try:
+        env, policy, cmd = _setup(llc_ref, store, robot, True, command, seed)
+    except Exception as exc:  # pybullet raises a bare error without a display
+        if isinstance(exc, PakeError):
+            raise
+        raise PakeError(f"--gui: cannot open a PyBullet window ({exc}); use `pake render` headless") from exc
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed, options={"commands": cmd})
+    dt = env.cfg.world.control_dt
+    while True:
+        t0 = time.perf_counter()
+        obs, _, terminated, truncated, _ = env.step(policy(obs))
+        if terminated or truncated:
+            obs, _ = env.reset(options={"commands": cmd if command else env.sampler.sample(rng, 1.0)})
+        time.sleep(max(0.0, dt - (time.perf_counter() - t0)))

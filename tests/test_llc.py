@@ -1,0 +1,246 @@
+"""The sim world, the LLC env, the batched vector env and the LLC stages (train / eval / render)."""
+
+from __future__ import annotations
+
+import functools
+import io
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from rich.console import Console
+
+from pake.errors import PakeError
+from pake.llc.env import LLCEnv, LLCEnvConfig
+from pake.robot import load_spec
+from pake.sim.world import SimWorld, WorldConfig
+from stages import train_llc
+from stages.common import StageOptions
+
+SPEC = load_spec()
+SHORT = LLCEnvConfig(episode_s=0.3, settle_s=0.1)
+
+
+def test_explicit_pd_torques_are_clipped_to_the_effort_limits():
+    world = SimWorld(SPEC, WorldConfig(substeps=1))
+    try:
+        q0 = np.concatenate((SPEC.nominal_legs, SPEC.nominal_arm))
+        world.reset(np.array([0, 0, 0.6]), np.array([0, 0, 0, 1.0]), q0)
+        # One physics step from rest: q̇ = 0, so τ = clip(kp (q* − q)).
+        target = q0 + 3.0  # a huge error on every joint
+        world.step(target)
+        state = world.state()
+        effort = np.concatenate((SPEC.legs_effort, SPEC.arm_effort))
+        assert np.allclose(np.abs(state.tau), effort)
+        # A small error: τ = kp (q* − q) − kd q̇ before clipping, per joint.
+        world.reset(np.array([0, 0, 0.6]), np.array([0, 0, 0, 1.0]), q0)
+        world.step(q0 + 0.01)
+        kp = np.concatenate((np.full(12, SPEC.legs_kp), SPEC.arm_kp))
+        assert np.allclose(world.state().tau, kp * 0.01, rtol=1e-6)
+    finally:
+        world.close()
+
+
+def test_gymnasium_env_checker():
+    env = LLCEnv(SPEC, SHORT)
+    try:
+        check_env(env, skip_render_check=True)
+    finally:
+        env.close()
+
+
+def test_spaces_and_actor_critic_sizes():
+    env = LLCEnv(SPEC, SHORT)
+    obs, _ = env.reset(seed=0)
+    assert env.action_space.shape == (12,)  # leg actuators only (Sec. III-C.1)
+    assert obs["actor"].shape == env.observation_space["actor"].shape
+    assert obs["critic"].shape[0] > obs["actor"].shape[0]
+    env.close()
+
+
+def test_time_limit_is_a_truncation_and_a_fall_is_terminal():
+    env = LLCEnv(SPEC, SHORT)
+    env.reset(seed=0)
+    for _ in range(env.max_steps - 1):
+        _, _, term, trunc, _ = env.step(np.zeros(12))
+        assert not term and not trunc
+    _, _, term, trunc, info = env.step(np.zeros(12))
+    assert trunc and not term
+    assert info["llc_episode"]["length"] == env.max_steps and not info["llc_episode"]["fell"]
+    # Drop the robot upside down: the trunk touches the ground → terminated, not truncated.
+    env.reset(seed=1)
+    env.world.reset(
+        np.array([0, 0, 0.2]), np.array([1.0, 0, 0, 0]), np.concatenate((SPEC.nominal_legs, SPEC.nominal_arm))
+    )
+    for _ in range(20):
+        _, _, term, trunc, info = env.step(np.zeros(12))
+        if term:
+            break
+    assert term and not trunc and info["llc_episode"]["fell"]
+    env.close()
+
+
+def test_same_seed_same_rollout():
+    def rollout(seed):
+        env = LLCEnv(SPEC, SHORT)
+        obs, _ = env.reset(seed=seed)
+        out = [obs["critic"]]
+        for k in range(10):
+            obs, r, *_ = env.step(np.full(12, 0.1 * np.sin(k)))
+            out.append(obs["actor"])
+            out.append(np.array([r]))
+        env.close()
+        return np.concatenate(out)
+
+    assert np.array_equal(rollout(3), rollout(3))
+    assert not np.array_equal(rollout(3), rollout(4))
+
+
+def test_batched_vec_env_matches_in_process_envs():
+    from pake.rl.vec_env import BatchedSubprocVecEnv
+
+    fn = functools.partial(train_llc.make_env, str(SPEC.path), SHORT)
+    results = []
+    for workers in (0, 2):
+        venv = BatchedSubprocVecEnv(fn, 4, workers)
+        venv.seed(7)
+        obs = [venv.reset()["actor"]]
+        dones = 0
+        for k in range(40):  # crosses an episode end (30 steps): auto-reset with terminal obs
+            o, r, d, infos = venv.step(np.full((4, 12), 0.05 * k, np.float32))
+            obs.append(o["actor"])
+            dones += d.sum()
+            for i in np.flatnonzero(d):
+                assert infos[i]["TimeLimit.truncated"] and "terminal_observation" in infos[i]
+                assert "episode" in infos[i]  # Monitor statistics for SB3
+        assert dones == 4
+        assert venv.env_method("set_curriculum", 0.5) == [None] * 4
+        assert venv.get_attr("lam") == [0.5] * 4
+        venv.close()
+        results.append(np.stack(obs))
+    assert np.array_equal(results[0], results[1])
+
+
+# ---- stages --------------------------------------------------------------------------------
+SMOKE = [
+    "ppo.n_envs=2",
+    "ppo.n_steps=64",
+    "ppo.batch_size=64",
+    "ppo.n_workers=0",
+    "ppo.total_timesteps=256",
+    "env.episode_s=0.5",
+    "env.settle_s=0.1",
+]
+
+
+def opts(root, *extra, force=False) -> StageOptions:
+    return StageOptions(
+        profile="smoke",
+        artifacts_dir=root,
+        overrides=[*SMOKE, *extra],
+        force=force,
+        console=Console(file=io.StringIO(), width=200),
+    )
+
+
+@pytest.fixture(scope="module")
+def smoke_llc(tmp_path_factory):
+    root = tmp_path_factory.mktemp("llc")
+    return root, train_llc.run(opts(root))
+
+
+def test_train_llc_writes_a_complete_artifact(smoke_llc):
+    root, art = smoke_llc
+    assert (art.path / "policy.zip").is_file() and (art.path / "vecnormalize.pkl").is_file()
+    assert art.metrics["env_steps"] == 256
+    assert not art.verify()
+    assert (art.path / "learning_curve.csv").is_file()
+    # Up to date: a second run is a no-op returning the same artifact.
+    again = train_llc.run(opts(root))
+    assert again.id == art.id and again.manifest["created"] == art.manifest["created"]
+
+
+def test_resume_continues_the_step_counter_and_curriculum(tmp_path, monkeypatch):
+    from pake.rl import callbacks
+
+    calls = {"n": 0}
+    orig = callbacks.TrainingCallback._on_rollout_end
+
+    def interrupt_after_two(self):
+        orig(self)
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(callbacks.TrainingCallback, "_on_rollout_end", interrupt_after_two)
+    three = ("ppo.checkpoint_every=1", "ppo.total_timesteps=384")  # 3 iterations of 128 steps
+    with pytest.raises(KeyboardInterrupt):
+        train_llc.run(opts(tmp_path, *three))
+    monkeypatch.setattr(callbacks.TrainingCallback, "_on_rollout_end", orig)
+    partial = next((tmp_path / "llc").glob(".partial-*"))
+    state = json.loads((partial / "checkpoint" / "state.json").read_text())
+    assert state["num_timesteps"] == 256
+    art = train_llc.run(opts(tmp_path, *three), resume=True)
+    assert art.metrics["env_steps"] == 384
+    rows = (art.path / "learning_curve.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    steps = [int(r.split(",")[0]) for r in rows[1:]]
+    lam = [float(r.split(",")[header.index("curriculum")]) for r in rows[1:]]
+    assert steps == [128, 256, 384]
+    assert lam == sorted(lam) and lam[-1] > lam[0]  # the curriculum continued, not restarted
+    assert "resuming from step 256" in (art.path / "log.txt").read_text()
+
+
+def test_eval_llc_and_render_on_the_smoke_policy(smoke_llc, tmp_path):
+    from pake.artifacts import ArtifactStore
+    from stages.eval_llc import evaluate
+    from stages.render import render_llc
+
+    root, art = smoke_llc
+    store = ArtifactStore(root)
+    res = evaluate(art.id, store, str(SPEC.path), 2, 0, 1, None, tmp_path / "eval", Console(file=io.StringIO()))
+    assert res["episodes"] == 2 and set(res["errors"]) == {"vel_xy", "yaw_rate", "height", "roll", "pitch"}
+    assert 0.0 <= res["fall_rate"] <= 1.0
+    for name in ("eval_llc.json", "episodes.csv", "episode0.png"):
+        assert (tmp_path / "eval" / name).is_file()
+    gif = render_llc(art.id, store, str(SPEC.path), tmp_path / "a.gif", 0.3, 10, 0, None)
+    assert gif.is_file() and gif.stat().st_size > 1000
+
+
+def test_eval_llc_commands_file_and_bad_input(smoke_llc, tmp_path):
+    from pake.artifacts import ArtifactStore
+    from stages.eval_llc import evaluate
+
+    root, art = smoke_llc
+    store = ArtifactStore(root)
+    quiet = Console(file=io.StringIO())
+    good = tmp_path / "cmds.csv"
+    good.write_text("vx,vy,wz,h,roll,pitch\n0.5,0,0,0.4,0,0\n-0.5,0.2,0.3,0.35,0.1,-0.1\n")
+    res = evaluate(art.id, store, str(SPEC.path), 99, 0, 1, good, tmp_path / "e", quiet)
+    assert res["episodes"] == 2
+    missing = tmp_path / "missing.csv"
+    missing.write_text("vx,vy,h,roll,pitch\n0.5,0,0.4,0,0\n")
+    with pytest.raises(PakeError, match=r"--commands .*missing.csv: row 1 lacks column\(s\) \['wz'\]"):
+        evaluate(art.id, store, str(SPEC.path), 1, 0, 1, missing, None, quiet)
+    out_of_range = tmp_path / "far.json"
+    out_of_range.write_text(json.dumps([{"vx": 3.0, "vy": 0, "wz": 0, "h": 0.4, "roll": 0, "pitch": 0}]))
+    with pytest.raises(PakeError, match=r"row 1 vx=3.0 is outside \[-1.0, 2.0\]"):
+        evaluate(art.id, store, str(SPEC.path), 1, 0, 1, out_of_range, None, quiet)
+    with pytest.raises(PakeError, match="not found"):
+        evaluate("no-such-llc", store, str(SPEC.path), 1, 0, 1, None, None, quiet)
+    with pytest.raises(PakeError, match="--episodes 0"):
+        evaluate(art.id, store, str(SPEC.path), 0, 0, 1, None, None, quiet)
+
+
+def test_batch_size_must_divide_the_rollout(tmp_path):
+    with pytest.raises(PakeError, match="ppo.batch_size=100"):
+        train_llc.run(opts(tmp_path, "ppo.batch_size=100"))
+
+
+def test_env_config_round_trips_through_a_manifest():
+    from pake.config import from_dict, to_dict
+
+    cfg = replace(LLCEnvConfig(), episode_s=3.0)
+    assert from_dict(LLCEnvConfig, json.loads(json.dumps(to_dict(cfg)))) == cfg

@@ -1,0 +1,287 @@
+"""LLC MDP terms on hand-built states: rewards, observation layout and history order,
+curriculum, command ranges, terminations (paper Sec. III-C)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pake.mdp import rewards as R
+from pake.mdp.commands import CommandRanges, Commands, CommandSampler, lerp_range
+from pake.mdp.context import FeetTimers, build_context
+from pake.mdp.curriculum import CurriculumConfig, curriculum_factor, progress
+from pake.mdp.frames import rot_rp
+from pake.mdp.observations import History, ObservationBuilder, ObservationConfig
+from pake.mdp.terminations import TerminationConfig, fallen
+from pake.robot import load_spec
+from pake.sim.world import RobotState
+
+SPEC = load_spec()
+N = len(SPEC.actuated)
+
+
+def quat_xyzw_from_matrix(r: np.ndarray) -> np.ndarray:
+    import torch
+
+    from pake.kinematics.rotations import matrix_to_quat
+
+    w, x, y, z = matrix_to_quat(torch.as_tensor(r)[None])[0].tolist()
+    return np.array([x, y, z, w])
+
+
+def make_state(**kw) -> RobotState:
+    base = dict(
+        base_pos=np.array([1.0, 2.0, 0.40]),
+        base_quat=np.array([0.0, 0.0, 0.0, 1.0]),
+        base_lin_vel=np.zeros(3),
+        base_ang_vel=np.zeros(3),
+        q=np.concatenate((SPEC.nominal_legs, SPEC.nominal_arm)),
+        qd=np.zeros(N),
+        tau=np.zeros(N),
+        power=0.0,
+        foot_pos=np.array([[1.2, 2.1, 0.0265], [1.2, 1.9, 0.0265], [0.8, 2.1, 0.0265], [0.8, 1.9, 0.0265]]),
+        foot_vel=np.zeros((4, 3)),
+        foot_contact=np.ones(4, dtype=bool),
+        ee_pos=np.array([1.3, 2.0, 0.6]),
+        ee_quat=np.array([0.0, 0.0, 0.0, 1.0]),
+        ee_lin_vel=np.zeros(3),
+        ee_ang_vel=np.zeros(3),
+        fall_contact=False,
+    )
+    base.update(kw)
+    return RobotState(**base)
+
+
+def make_cmd(**kw) -> Commands:
+    c = dict(
+        vel=np.zeros(3),
+        base=np.array([0.40, 0.0, 0.0]),
+        arm=SPEC.nominal_arm.copy(),
+        ee_pos=np.array([0.3, 0.0, 0.6]),
+        ee_rot=np.eye(3),
+        standing=False,
+    )
+    c.update(kw)
+    return Commands(**c)
+
+
+def ctx_of(state=None, cmd=None, lam=1.0, actions=None, qd_prev=None, feet=None):
+    state = state or make_state()
+    return build_context(
+        state,
+        cmd or make_cmd(),
+        dt=0.01,
+        lam=lam,
+        actions=np.zeros((3, 12)) if actions is None else actions,
+        qd_prev=np.zeros(N) if qd_prev is None else qd_prev,
+        q_nominal=np.concatenate((SPEC.nominal_legs, SPEC.nominal_arm)),
+        feet=feet or FeetTimers(4),
+    )
+
+
+# ---- context / frames ----------------------------------------------------------------------
+def test_context_expresses_everything_in_the_heading_frame():
+    yaw = 0.7
+    r_yaw = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+    v_h = np.array([0.5, -0.2, 0.0])
+    state = make_state(base_quat=quat_xyzw_from_matrix(r_yaw @ rot_rp(0.1, -0.2)), base_lin_vel=r_yaw @ v_h)
+    ctx = ctx_of(state)
+    assert ctx.yaw == pytest.approx(yaw)
+    assert (ctx.roll, ctx.pitch) == pytest.approx((0.1, -0.2))
+    assert ctx.lin_vel_h == pytest.approx(v_h)
+    assert ctx.height == pytest.approx(0.40)
+
+
+# ---- rewards -------------------------------------------------------------------------------
+def test_velocity_tracking_is_one_when_matched_and_follows_the_table():
+    cmd = make_cmd(vel=np.array([1.0, 0.0, 0.5]))
+    matched = ctx_of(make_state(base_lin_vel=np.array([1.0, 0.0, 0.0]), base_ang_vel=np.array([0, 0, 0.5])), cmd)
+    assert R.velocity_tracking(matched) == pytest.approx(1.0)
+    off = ctx_of(make_state(base_lin_vel=np.zeros(3)), cmd)  # ‖Δv‖² = 1, Δω = 0.5
+    assert R.velocity_tracking(off) == pytest.approx(math.exp(-1.0 - 1.5 * 0.25))
+
+
+def test_ee_pose_tracking_uses_position_and_6d_rotation_error():
+    # EE at H (0.3, 0, 0.6), identity rotation: exactly the target.
+    ctx = ctx_of()
+    assert R.ee_pose_tracking(ctx) == pytest.approx(1.0)
+    moved = ctx_of(cmd=make_cmd(ee_pos=np.array([0.4, 0.0, 0.6])))
+    assert R.ee_pose_tracking(moved, sigma=0.05) == pytest.approx(math.exp(-0.01 / 0.05))
+
+
+def test_torso_posture_weights_standing_by_ten():
+    cmd = make_cmd(base=np.array([0.45, 0.0, 0.0]))
+    walking = R.torso_posture(ctx_of(cmd=cmd))
+    assert walking == pytest.approx(0.05**2)
+    cmd.standing = True
+    assert R.torso_posture(ctx_of(cmd=cmd)) == pytest.approx(10 * 0.05**2)
+
+
+def test_nominal_pose_relaxes_with_far_torso_commands():
+    q = np.concatenate((SPEC.nominal_legs + 0.1, SPEC.nominal_arm))
+    near = R.nominal_pose(ctx_of(make_state(q=q), make_cmd(base=np.array([0.5, 0.0, 0.0]))))  # B = 0
+    assert near == pytest.approx(math.sqrt(12 * 0.01))
+    far = R.nominal_pose(ctx_of(make_state(q=q), make_cmd(base=np.array([0.3, 0.0, 0.0]))))  # B = 2
+    assert far == pytest.approx(near / 3)
+
+
+def test_action_smoothness_formula():
+    a = np.zeros((3, 12))
+    a[0], a[1], a[2] = 1.0, 0.5, 0.0  # a_{t-1}, a_{t-2}, a_{t-3}
+    s = 0.5 * 12 * (0.0 + 1.0 - 1.0) ** 2 + 12 * 0.25
+    assert R.action_smoothness(ctx_of(actions=a, lam=0.5)) == pytest.approx(0.5 * s)
+
+
+def test_foot_slip_counts_only_feet_in_contact():
+    vel = np.zeros((4, 3))
+    vel[0] = [0.2, 0.0, 0.0]
+    vel[1] = [0.0, 0.3, 0.0]
+    contact = np.array([True, False, True, True])
+    ctx = ctx_of(make_state(foot_vel=vel, foot_contact=contact), lam=0.5)
+    assert R.foot_slip(ctx) == pytest.approx(0.5 * 0.04)
+
+
+def test_foot_clearance_penalises_low_fast_feet():
+    vel = np.zeros((4, 3))
+    vel[2] = [1.0, 0.0, 0.0]
+    ctx = ctx_of(make_state(foot_vel=vel))
+    assert R.foot_clearance(ctx) == pytest.approx((0.0265 - 0.10) ** 2 * 1.0)
+
+
+def test_airtime_pays_at_touchdown():
+    feet = FeetTimers(4)
+    feet.reset(np.array([True, True, True, False]))
+    for _ in range(40):  # foot 3 in the air for 0.4 s
+        feet.update(np.array([True, True, True, False]), 0.01)
+    feet.update(np.ones(4, dtype=bool), 0.01)
+    assert feet.touchdown.tolist() == [False, False, False, True]
+    assert R.airtime(ctx_of(feet=feet), target=0.25) == pytest.approx(0.40 - 0.25)
+
+
+def test_joint_terms_and_torque():
+    qd = np.full(N, 2.0)
+    ctx = ctx_of(make_state(qd=qd, tau=np.full(N, 3.0)), qd_prev=np.full(N, 1.0), lam=0.5)
+    assert R.torque(ctx) == pytest.approx(9.0 * N)
+    assert R.joint_velocity(ctx) == pytest.approx(0.5 * 4.0 * N)
+    assert R.joint_acceleration(ctx) == pytest.approx(0.5 * (1.0 / 0.01) ** 2 * N)
+
+
+def test_reward_combines_as_rpos_times_exp_of_rneg():
+    cfg = R.RewardConfig()
+    reward = R.Reward(cfg)
+    ctx = ctx_of(make_state(tau=np.full(N, 3.0)), make_cmd(base=np.array([0.45, 0.0, 0.0])))
+    total, parts = reward(ctx)
+    r_pos = sum(v for k, v in parts.items() if R.TERMS[k][1] == "pos")
+    r_neg = sum(v for k, v in parts.items() if R.TERMS[k][1] == "neg")
+    assert r_neg < 0
+    assert total == pytest.approx(r_pos * math.exp(0.1 * r_neg))
+    assert set(parts) == set(R.TERMS)
+
+
+def test_zero_scale_switches_a_term_off():
+    cfg = R.RewardConfig(torque=0.0)
+    assert "torque" not in R.Reward(cfg)(ctx_of())[1]
+
+
+# ---- observations --------------------------------------------------------------------------
+def test_history_is_newest_first():
+    h = History(3, 2)
+    h.reset(np.array([0.0, 0.0]))
+    h.push(np.array([1.0, 1.0]))
+    h.push(np.array([2.0, 2.0]))
+    assert h.flat().tolist() == [2.0, 2.0, 1.0, 1.0, 0.0, 0.0]
+
+
+def test_observation_layout_matches_the_paper_blocks():
+    cfg = ObservationConfig()
+    ob = ObservationBuilder(cfg, 12, 6, 12, 4)
+    rng = np.random.default_rng(0)
+    ctx = ctx_of()
+    ob.reset(ctx, rng, noise_scale=0.0)
+    actor, critic = ob.actor(), ob.critic()
+    layout_a, layout_c = ob.layout("actor"), ob.layout("critic")
+    assert [n for n, _ in layout_a] == [
+        "legs_history",
+        "arm_history",
+        "torso_history",
+        "action_history",
+        "ee_target_history",
+        "partial_reference",
+        "velocity_command",
+    ]
+    assert dict(layout_a)["legs_history"] == 10 * 24 and dict(layout_a)["action_history"] == 3 * 12
+    assert len(actor) == sum(n for _, n in layout_a)
+    assert len(critic) == sum(n for _, n in layout_c)
+    # Without noise the critic starts with exactly the actor's vector.
+    assert np.allclose(critic[: len(actor)], actor)
+    # The partial reference block is (h, roll, pitch, arm joints).
+    off = sum(n for name, n in layout_a[:5])
+    assert np.allclose(actor[off : off + 9], ctx.cmd.reference)
+
+
+def test_actor_is_noisy_and_critic_is_not():
+    ob = ObservationBuilder(ObservationConfig(), 12, 6, 12, 4)
+    ctx = ctx_of()
+    ob.reset(ctx, np.random.default_rng(0), noise_scale=1.0)
+    n = len(ob.actor())
+    assert not np.allclose(ob.actor(), ob.critic()[:n])
+    ob2 = ObservationBuilder(ObservationConfig(), 12, 6, 12, 4)
+    ob2.reset(ctx, np.random.default_rng(1), noise_scale=0.0)
+    assert np.allclose(ob.critic(), ob2.critic())
+
+
+def test_action_history_order():
+    ob = ObservationBuilder(ObservationConfig(), 12, 6, 12, 4)
+    rng = np.random.default_rng(0)
+    ob.reset(ctx_of(), rng, 0.0)
+    for k in (1.0, 2.0):
+        ob.update(ctx_of(), np.full(12, k), rng, 0.0)
+    layout = ob.layout()
+    off = sum(n for _, n in layout[:3])
+    acts = ob.actor()[off : off + 36].reshape(3, 12)
+    assert acts[:, 0].tolist() == [2.0, 1.0, 0.0]
+
+
+# ---- curriculum and commands ---------------------------------------------------------------
+def test_curriculum_factor_grows_monotonically_to_one():
+    cfg = CurriculumConfig(initial=0.3, decay=0.997)
+    f = [curriculum_factor(cfg, k) for k in (0, 100, 1000, 5000)]
+    assert f[0] == pytest.approx(0.3)
+    assert all(a < b for a, b in zip(f, f[1:]))
+    assert f[-1] > 0.999
+    assert progress(cfg, 0.3) == pytest.approx(0.0) and progress(cfg, 1.0) == pytest.approx(1.0)
+
+
+def test_command_ranges_widen_to_the_paper_ranges():
+    ranges = CommandRanges(standing_prob=0.0)
+    sampler = CommandSampler(SPEC, ranges)
+    rng = np.random.default_rng(0)
+    start = np.array([np.r_[c.vel, c.base] for c in (sampler.sample(rng, 0.0) for _ in range(300))])
+    full = np.array([np.r_[c.vel, c.base] for c in (sampler.sample(rng, 1.0) for _ in range(300))])
+    for i, name in enumerate(("vx", "vy", "wz", "height", "roll", "pitch")):
+        lo0, hi0 = lerp_range(getattr(ranges, name), 0.0)
+        lo1, hi1 = getattr(ranges, name)[1]
+        assert lo0 <= start[:, i].min() and start[:, i].max() <= hi0
+        assert lo1 <= full[:, i].min() and full[:, i].max() <= hi1
+    assert full[:, 0].max() > 1.5 and full[:, 3].min() < 0.33  # reaches vx 2 m/s and h 0.3 m
+
+
+def test_ee_target_is_fk_of_the_partial_reference():
+    sampler = CommandSampler(SPEC, CommandRanges())
+    cmd = sampler.sample(np.random.default_rng(3), 1.0)
+    import torch
+
+    pose = sampler.chain.pose(torch.as_tensor(cmd.reference[None]))[0].numpy()
+    assert np.allclose(cmd.ee_pos, pose[:3])
+
+
+# ---- terminations --------------------------------------------------------------------------
+def test_fall_conditions():
+    cfg = TerminationConfig()
+    assert not fallen(ctx_of(), cfg)
+    assert fallen(ctx_of(make_state(fall_contact=True)), cfg)
+    assert fallen(ctx_of(make_state(base_pos=np.array([0, 0, 0.1]))), cfg)
+    tilted = quat_xyzw_from_matrix(rot_rp(1.2, 0.0))
+    assert fallen(ctx_of(make_state(base_quat=tilted)), cfg)
