@@ -39,7 +39,7 @@ def train_llc(
 def bench_sim(
     as_json: Annotated[bool, typer.Option("--json", help="Print exactly one JSON object on stdout.")] = False,
     seconds: Annotated[float, typer.Option(help="Timing window per measurement [s].")] = 5.0,
-    n_envs: Annotated[int, typer.Option(help="Envs in the vector env and PPO.")] = 16,
+    n_envs: Annotated[int, typer.Option(help="Envs in the vector env and PPO.")] = 32,
     workers: Annotated[int, typer.Option(help="Worker processes of the vector env.")] = 2,
     ppo_iterations: Annotated[int, typer.Option(help="Timed PPO iterations (after one warm-up).")] = 2,
 ) -> None:

@@ -20,6 +20,7 @@ import numpy as np
 from pake.artifacts import ArtifactStore
 from pake.config import from_dict
 from pake.errors import PakeError
+from pake.eval.metrics import summarize as stats
 from pake.llc.commands_file import load_commands
 from pake.llc.env import LLCEnv, LLCEnvConfig
 from pake.llc.policy import LLCPolicy
@@ -73,19 +74,6 @@ def _run_episodes(job: tuple) -> list[dict]:
         records.append(rec)
     env.close()
     return records
-
-
-def stats(values: np.ndarray) -> dict:
-    v = values[~np.isnan(values)]
-    if not len(v):
-        return {"mean": None, "std": None, "median": None, "p90": None, "n": 0}
-    return {
-        "mean": float(v.mean()),
-        "std": float(v.std()),
-        "median": float(np.median(v)),
-        "p90": float(np.percentile(v, 90)),
-        "n": int(len(v)),
-    }
 
 
 def evaluate(

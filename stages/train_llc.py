@@ -95,7 +95,7 @@ def build_model(cfg: LLCTrainConfig, venv, tb_dir):
         max_grad_norm=p.max_grad_norm,
         target_kl=p.target_kl,
         policy_kwargs={"pi": p.pi, "vf": p.vf, "log_std_init": p.log_std_init},
-        tensorboard_log=str(tb_dir),
+        tensorboard_log=str(tb_dir) if tb_dir is not None else None,
         seed=cfg.seed,
         device="cpu",
         verbose=0,

@@ -8,9 +8,9 @@ from dataclasses import dataclass
 @dataclass
 class PPOConfig:
     total_timesteps: int = 20_000_000
-    n_envs: int = 16
+    n_envs: int = 32  # 16 per worker: amortises the per-step policy inference in the main process
     n_workers: int = 2  # processes stepping the envs (one per core); 0 = in the main process
-    n_steps: int = 512  # per env per rollout: batch = n_envs × n_steps
+    n_steps: int = 256  # per env per rollout: batch = n_envs × n_steps = 8192
     batch_size: int = 2048
     n_epochs: int = 4
     learning_rate: float = 5e-4

@@ -1,0 +1,1 @@
+"""The high-level controller (HLC): EE target trajectories and acting in the KNF latent space."""
