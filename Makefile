@@ -19,9 +19,9 @@ ROBOT := $(wildcard robot_description/*.toml robot_description/*.urdf)
 CORE := $(shell find pake pake_cli stages -name '*.py' 2>/dev/null)
 STAGE := --profile $(PROFILE) --artifacts-dir $(ARTIFACTS)
 
-.PHONY: all dataset llc test test-slow lint bench venv clean-venv
+.PHONY: all dataset knf llc hlc report test test-slow lint bench venv clean-venv
 
-all: dataset llc
+all: report
 
 venv: $(BIN)/.installed
 
@@ -37,10 +37,25 @@ dataset: $(STAMPS)/dataset
 $(STAMPS)/dataset: $(BIN)/.installed $(ROBOT) $(CORE)
 	$(PAKE) gen-dataset $(STAGE) --workers $(WORKERS) --stamp $@
 
+# The KNF reads the dataset by the id in its stamp. A KNF shipped in artifacts/pretrained/ with
+# the same id counts as built; --resume continues a shipped or earlier shorter run of the config.
+knf: $(STAMPS)/knf
+$(STAMPS)/knf: $(STAMPS)/dataset $(CORE)
+	$(PAKE) train-knf $(STAGE) --dataset $$(cat $(STAMPS)/dataset) --resume --stamp $@
+
 # The LLC trains for hours at the local profile; --resume continues an interrupted run.
 llc: $(STAMPS)/llc
 $(STAMPS)/llc: $(BIN)/.installed $(ROBOT) $(CORE)
 	$(PAKE) train-llc $(STAGE) --resume --stamp $@
+
+hlc: $(STAMPS)/hlc
+$(STAMPS)/hlc: $(STAMPS)/knf $(STAMPS)/llc $(CORE)
+	$(PAKE) train-hlc $(STAGE) --knf $$(cat $(STAMPS)/knf) --llc $$(cat $(STAMPS)/llc) --resume --stamp $@
+
+# Table I, violin plots, feasible workspace and report.md (an artifact of kind "report").
+report: $(STAMPS)/report
+$(STAMPS)/report: $(STAMPS)/hlc $(CORE)
+	$(PAKE) evaluate $(STAGE) --hlc $$(cat $(STAMPS)/hlc) --stamp $@
 
 # ---- checks -------------------------------------------------------------------------------
 lint: $(BIN)/.installed

@@ -9,7 +9,7 @@ from __future__ import annotations
 import sys
 
 from pake.errors import PakeError
-from pake_cli import artifacts_cmd, dataset_cmd, knf_cmd, llc_cmd  # noqa: F401  (each module registers its commands)
+from pake_cli import artifacts_cmd, dataset_cmd, hlc_cmd, knf_cmd, llc_cmd  # noqa: F401  (each module registers its commands)
 from pake_cli.app import app, err
 
 

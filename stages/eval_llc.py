@@ -23,7 +23,7 @@ from pake.errors import PakeError
 from pake.eval.metrics import summarize as stats
 from pake.llc.commands_file import load_commands
 from pake.llc.env import LLCEnv, LLCEnvConfig
-from pake.llc.policy import LLCPolicy
+from pake.rl.frozen import FrozenPolicy
 from pake.mdp.commands import Commands, CommandSampler
 from pake.robot import load_spec
 
@@ -42,7 +42,7 @@ def _run_episodes(job: tuple) -> list[dict]:
     import torch
 
     torch.set_num_threads(1)
-    policy = LLCPolicy.load(llc_dir)
+    policy = FrozenPolicy.load(llc_dir)
     env = LLCEnv(load_spec(robot), env_cfg)
     env.set_curriculum(1.0)
     records = []

@@ -12,7 +12,7 @@ from pake.artifacts import ArtifactStore
 from pake.config import from_dict
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
-from pake.llc.policy import LLCPolicy
+from pake.rl.frozen import FrozenPolicy
 from pake.mdp.commands import Commands, CommandSampler
 from pake.robot import load_spec
 
@@ -30,7 +30,7 @@ def _setup(llc_ref: str, store: ArtifactStore, robot: str, gui: bool, command: d
         sampler.set_ee_target(cmd)
     else:
         cmd = sampler.sample(np.random.default_rng(seed), progress=1.0)
-    return env, LLCPolicy.load(art.path), cmd
+    return env, FrozenPolicy.load(art.path), cmd
 
 
 def render_llc(

@@ -18,10 +18,10 @@ import torch
 from pake.artifacts import Artifact
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
-from pake.llc.policy import NORMALIZER_FILE, POLICY_FILE
-from pake.mdp.curriculum import curriculum_factor
-from pake.rl.callbacks import CHECKPOINT_DIR, CURVE_FILE, TrainingCallback, load_checkpoint_state, save_checkpoint
+from pake.rl.callbacks import CHECKPOINT_DIR, CURVE_FILE, load_checkpoint_state, save_checkpoint
+from pake.rl.frozen import NORMALIZER_FILE, POLICY_FILE
 from pake.rl.ppo_config import PPOConfig
+from pake.rl.training import build_model, load_model, make_vec_env, train
 from pake.robot import DEFAULT_SPEC, load_spec
 from stages.common import StageOptions, StageRun, resolve_config, summary_table
 
@@ -73,51 +73,11 @@ def make_env(robot: str, env_cfg: LLCEnvConfig, index: int) -> LLCEnv:
     return LLCEnv(load_spec(robot), env_cfg)
 
 
-def build_model(cfg: LLCTrainConfig, venv, tb_dir):
-    from stable_baselines3 import PPO
-
-    from pake.rl.policy import AsymmetricActorCriticPolicy
-
-    p = cfg.ppo
-    lr0, lr1 = p.learning_rate, p.lr_final
-    return PPO(
-        AsymmetricActorCriticPolicy,
-        venv,
-        learning_rate=lambda f: lr1 + (lr0 - lr1) * f,  # f: remaining progress 1 → 0
-        n_steps=p.n_steps,
-        batch_size=p.batch_size,
-        n_epochs=p.n_epochs,
-        gamma=p.gamma,
-        gae_lambda=p.gae_lambda,
-        clip_range=p.clip_range,
-        ent_coef=p.ent_coef,
-        vf_coef=p.vf_coef,
-        max_grad_norm=p.max_grad_norm,
-        target_kl=p.target_kl,
-        policy_kwargs={"pi": p.pi, "vf": p.vf, "log_std_init": p.log_std_init},
-        tensorboard_log=str(tb_dir) if tb_dir is not None else None,
-        seed=cfg.seed,
-        device="cpu",
-        verbose=0,
-    )
-
-
-def make_vec_env(cfg: LLCTrainConfig, norm_path=None):
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    from pake.rl.vec_env import BatchedSubprocVecEnv
-
-    p = cfg.ppo
-    venv = BatchedSubprocVecEnv(functools.partial(make_env, cfg.robot, cfg.env), p.n_envs, p.n_workers)
-    venv.seed(cfg.seed)
-    if norm_path is not None:
-        return VecNormalize.load(str(norm_path), venv)
-    return VecNormalize(venv, norm_obs=True, norm_reward=p.norm_reward, clip_obs=p.clip_obs, gamma=p.gamma)
+def env_fn(cfg: LLCTrainConfig):
+    return functools.partial(make_env, cfg.robot, cfg.env)
 
 
 def run(opts: StageOptions, resume: bool = False) -> Artifact:
-    from stable_baselines3 import PPO
-
     cfg: LLCTrainConfig = resolve_config(LLCTrainConfig, PROFILES, opts)
     stage = StageRun(KIND, cfg, opts)
     if (done := stage.existing()) is not None:
@@ -132,16 +92,14 @@ def run(opts: StageOptions, resume: bool = False) -> Artifact:
     p = cfg.ppo
     batch = p.n_envs * p.n_steps
     ck = root / CHECKPOINT_DIR
-    venv = make_vec_env(cfg, ck / "vecnormalize.pkl" if state else None)
+    venv = make_vec_env(env_fn(cfg), p, cfg.seed, ck / "vecnormalize.pkl" if state else None)
     try:
         if state:
-            model = PPO.load(ck / "model.zip", env=venv, device="cpu")
-            model.tensorboard_log = str(root / "tb")
+            model = load_model(ck / "model.zip", venv, root / "tb")
             stage.log(f"resuming from step {state['num_timesteps']:,} ({state['wall_s']:.0f} s of training)")
         else:
             (root / CURVE_FILE).unlink(missing_ok=True)
-            model = build_model(cfg, venv, root / "tb")
-        wall0 = state["wall_s"] if state else 0.0
+            model = build_model(p, cfg.seed, venv, root / "tb")
         done_steps = state["num_timesteps"] if state else 0
         remaining = max(p.total_timesteps - done_steps, 0)
         stage.log(
@@ -149,18 +107,20 @@ def run(opts: StageOptions, resume: bool = False) -> Artifact:
             f"actor {list(p.pi)}, critic {list(p.vf)}"
         )
         with stage.progress() as progress:
-            task = progress.add_task("train-llc", total=p.total_timesteps, completed=done_steps, rate="")
-            cb = TrainingCallback(
+            cb = train(
+                model,
+                remaining,
                 root,
-                functools.partial(curriculum_factor, cfg.env.curriculum),
-                batch,
-                p.checkpoint_every,
+                p,
+                cfg.env.curriculum,
                 progress,
-                task,
-                wall_s0=wall0,
+                "train-llc",
+                "llc_episode",
+                wall_s0=state["wall_s"] if state else 0.0,
+                reset_num_timesteps=state is None,
+                total=p.total_timesteps,
+                log=stage.log,
             )
-            if remaining:
-                model.learn(remaining, callback=cb, reset_num_timesteps=state is None, tb_log_name="ppo")
         save_checkpoint(model, root, cb.wall_s)
         model.save(root / POLICY_FILE)
         venv.save(str(root / NORMALIZER_FILE))

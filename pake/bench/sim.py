@@ -32,9 +32,10 @@ def _timed(fn, seconds: float) -> float:
 def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) -> dict:
     from pake.bench.report import result
     from pake.llc.env import LLCEnv, LLCEnvConfig
+    from pake.rl.training import build_model, make_vec_env
     from pake.rl.vec_env import BatchedSubprocVecEnv
     from pake.sim.world import SimWorld, WorldConfig
-    from stages.train_llc import LLCTrainConfig, build_model, make_env, make_vec_env
+    from stages.train_llc import LLCTrainConfig, env_fn, make_env
 
     spec = load_spec()
     torch.set_num_threads(1)
@@ -69,9 +70,9 @@ def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) ->
     cfg.ppo.n_envs, cfg.ppo.n_workers = n_envs, workers
     cfg.ppo.batch_size = min(cfg.ppo.batch_size, n_envs * cfg.ppo.n_steps)
     torch.set_num_threads(cfg.ppo.torch_threads)
-    venv = make_vec_env(cfg)
+    venv = make_vec_env(env_fn(cfg), cfg.ppo, cfg.seed)
     try:
-        model = build_model(cfg, venv, tb_dir=None)
+        model = build_model(cfg.ppo, cfg.seed, venv, tb_dir=None)
         per_iter = cfg.ppo.n_envs * cfg.ppo.n_steps
         model.learn(per_iter)  # warm-up iteration (first rollout, allocator, threads)
         t0 = time.perf_counter()

@@ -9,6 +9,7 @@ reference's arm joints, with gravity compensation.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 
 import gymnasium as gym
@@ -17,6 +18,7 @@ import numpy as np
 from pake.mdp.commands import CommandRanges, Commands, CommandSampler
 from pake.mdp.context import FeetTimers, StepContext, build_context
 from pake.mdp.curriculum import CurriculumConfig, progress
+from pake.mdp.frames import quat_wxyz_to_matrix
 from pake.mdp.observations import ObservationBuilder, ObservationConfig
 from pake.mdp.randomization import EpisodeRandomization, RandomizationConfig, sample_randomization
 from pake.mdp.rewards import Reward, RewardConfig
@@ -81,7 +83,8 @@ class LLCEnv(gym.Env):
         super().reset(seed=seed)
         rng = self.np_random
         options = options or {}
-        self.cmd = options.get("commands") or self.sampler.sample(rng, progress(self.cfg.curriculum, self.lam))
+        given = options.get("commands")
+        self.cmd = copy.deepcopy(given) if given else self.sampler.sample(rng, progress(self.cfg.curriculum, self.lam))
         self.rand = sample_randomization(rng, self.cfg.randomization, len(self.robot.actuated))
         self.world.set_ground_friction(self.rand.ground_friction)
         self.world.set_joint_friction(self.rand.joint_friction)
@@ -101,6 +104,23 @@ class LLCEnv(gym.Env):
         self.t = 0
         self.episode = {"reward": 0.0, "terms": {}, "errors": np.zeros(5), "n_err": 0, "power": 0.0}
         return self._observation(), {}
+
+    def set_reference(self, reference: np.ndarray, ee_pose: np.ndarray | None = None) -> None:
+        """Replace the partial reference (torso command + arm targets) mid-episode, and the EE
+        target (x, y, z, qw, qx, qy, qz in H) — how the HLC drives the LLC (Sec. III-D). The
+        newest observation is refreshed so the LLC acts on the new reference."""
+        self.cmd.base = np.asarray(reference[:3], dtype=np.float64)
+        self.cmd.arm = np.asarray(reference[3:], dtype=np.float64)
+        self.q_target[self.n_legs :] = self.cmd.arm
+        self.q_nominal[self.n_legs :] = self.cmd.arm
+        if ee_pose is not None:
+            self.cmd.ee_pos = np.asarray(ee_pose[:3], dtype=np.float64)
+            self.cmd.ee_rot = quat_wxyz_to_matrix(np.asarray(ee_pose[3:], dtype=np.float64))
+        self.obs.refresh_command(self.ctx)
+
+    def observation(self) -> dict[str, np.ndarray]:
+        """The current observation (e.g. after :meth:`set_reference`)."""
+        return self._observation()
 
     def step(self, action: np.ndarray):
         a = np.clip(np.asarray(action, dtype=np.float64), -self.cfg.action_clip, self.cfg.action_clip)

@@ -109,6 +109,11 @@ class ObservationBuilder:
         self.contacts.push(ctx.state.foot_contact.astype(float))
         self._ctx = ctx
 
+    def refresh_command(self, ctx: StepContext) -> None:
+        """The commands changed within a step (HLC): rewrite the newest EE-target frame."""
+        self.ee_targets.buf[0] = ee_target_frame(ctx)
+        self._ctx = ctx
+
     def _actor(self, hist: dict[str, History]) -> list[np.ndarray]:
         ctx = self._ctx
         return [

@@ -56,6 +56,8 @@ class TrainingCallback(BaseCallback):
         wall_s0: float = 0.0,
         window: int = 200,
         episode_key: str = "llc_episode",
+        log: Callable[[str], None] | None = None,
+        curve: str = CURVE_FILE,
     ):
         super().__init__()
         self.root, self.curriculum, self.batch = root, curriculum, batch
@@ -63,6 +65,8 @@ class TrainingCallback(BaseCallback):
         self.wall_s0, self.t0 = wall_s0, time.perf_counter()
         self.episodes: deque[dict] = deque(maxlen=window)
         self.episode_key = episode_key
+        self.log = log
+        self.curve = curve
         self.iteration_steps0 = 0
         self.last_summary: dict = {}
 
@@ -123,9 +127,11 @@ class TrainingCallback(BaseCallback):
         self.progress.update(self.task, completed=self.num_timesteps, rate=desc)
         if self.iteration % self.checkpoint_every == 0:
             save_checkpoint(self.model, self.root, self.wall_s)
+            if self.log is not None:
+                self.log(f"step {self.num_timesteps:,}: {desc}", echo=False)
 
     def _append_curve(self, row: dict) -> None:
-        path = self.root / CURVE_FILE
+        path = self.root / self.curve
         new = not path.exists()
         with open(path, "a", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(row), extrasaction="ignore")

@@ -1,4 +1,5 @@
-"""A trained LLC as a callable: the SB3 actor plus the observation normaliser saved with it."""
+"""A trained policy (LLC or HLC) as a callable: the SB3 actor plus the observation normaliser
+saved with it, frozen — for evaluation, rendering and as the inner controller of the other one."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ POLICY_FILE = "policy.zip"
 NORMALIZER_FILE = "vecnormalize.pkl"
 
 
-class LLCPolicy:
+class FrozenPolicy:
     """Maps (batched or single) dict observations to leg actions, deterministically by default."""
 
     def __init__(self, model, normalizer):
@@ -22,13 +23,13 @@ class LLCPolicy:
         self.model.policy.set_training_mode(False)
 
     @classmethod
-    def load(cls, directory: str | Path) -> LLCPolicy:
+    def load(cls, directory: str | Path) -> FrozenPolicy:
         from stable_baselines3 import PPO
 
         d = Path(directory)
         for name in (POLICY_FILE, NORMALIZER_FILE):
             if not (d / name).is_file():
-                raise PakeError(f"LLC policy {d}: missing {name}")
+                raise PakeError(f"policy {d}: missing {name}")
         with open(d / NORMALIZER_FILE, "rb") as f:
             normalizer = pickle.load(f)
         normalizer.training = False

@@ -1,0 +1,161 @@
+"""The whole system as an environment (paper Sec. III-D): HLC → KNF → partial reference → LLC.
+
+Every HLC step: the action a ∈ R^12 becomes a latent z = λ·tanh(a) (Eq. 1, λ = latent scale),
+the KNF decodes (z, current EE target) into a partial reference, whose (h, roll, pitch) become the
+LLC's torso command and whose arm joints become the arm's PD targets; the LLC then acts on the
+legs. The same env trains either side: ``learner="hlc"`` (the LLC is a frozen policy inside) or
+``learner="llc"`` (fine-tuning, with the HLC frozen inside). Without an HLC policy, z = 0 — the
+paper's (−)HLC ablation.
+
+HLC rate: the HLC acts every ``decimation`` LLC steps (default 2: 50 Hz). The Bézier targets are
+smooth at that rate, and it halves the KNF decodes in the control loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from pake.eval.metrics import orientation_error, position_error
+from pake.hlc.bezier import WEIGHT_RANGE, RationalBezier, sample_trajectory
+from pake.llc.env import LLCEnv, LLCEnvConfig
+from pake.mdp.commands import Commands, lerp_range
+from pake.mdp.rewards import NEG_GAIN
+from pake.robot import RobotSpec
+
+LATENT_SCALE = 0.7  # λ_latent_scale (Sec. III-D.1, Eq. 1)
+
+
+@dataclass
+class HLCEnvConfig:
+    llc: LLCEnvConfig = field(default_factory=LLCEnvConfig)
+    latent_scale: float = LATENT_SCALE
+    action_clip: float = 3.0
+    decimation: int = 2  # LLC steps per HLC step (100 Hz / 2 = 50 Hz)
+    smoothness: float = 20.0  # scale of ‖q_ref,t − q_ref,t−1‖², a penalty in r_neg (Sec. III-D.1)
+    bezier_weights: tuple[float, float] = WEIGHT_RANGE
+
+
+def sample_velocity(rng: np.random.Generator, cfg: LLCEnvConfig) -> np.ndarray:
+    """Uniform over the maximum ranges, curriculum factors at 1 (Sec. III-D.2)."""
+    r = cfg.commands
+    return np.array([rng.uniform(*lerp_range(x, 1.0)) for x in (r.vx, r.vy, r.wz)])
+
+
+class SystemEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+
+    def __init__(
+        self,
+        spec: RobotSpec,
+        cfg: HLCEnvConfig,
+        knf,
+        llc_policy=None,
+        hlc_policy=None,
+        learner: Literal["hlc", "llc"] | None = "hlc",
+    ):
+        if learner != "llc" and llc_policy is None:
+            raise ValueError("a frozen LLC policy is needed unless the LLC is the learner")
+        self.cfg, self.knf, self.learner = cfg, knf, learner
+        self.llc_policy, self.hlc_policy = llc_policy, hlc_policy
+        self.render_mode = None
+        self.llc = LLCEnv(spec, cfg.llc)
+        self.llc.set_curriculum(1.0)  # curriculum factors at their maximum (Sec. III-D.2)
+        self.robot = spec
+        self.observation_space = self.llc.observation_space
+        dim = knf.latent_dim if learner == "hlc" else self.llc.action_space.shape[0]
+        clip = cfg.action_clip if learner == "hlc" else cfg.llc.action_clip
+        self.action_space = gym.spaces.Box(-clip, clip, (dim,), np.float32)
+        self.traj: RationalBezier | None = None
+        self.ref_prev = np.zeros(spec.ref_dim)
+        self.z = np.zeros(knf.latent_dim)
+
+    # ---- the loop ---------------------------------------------------------------------
+    def latent(self, hlc_action: np.ndarray | None) -> np.ndarray:
+        """z = λ·tanh(a) (Eq. 1); no HLC → z = 0."""
+        if hlc_action is None:
+            return np.zeros(self.knf.latent_dim)
+        a = np.clip(hlc_action, -self.cfg.action_clip, self.cfg.action_clip)
+        return self.cfg.latent_scale * np.tanh(a)
+
+    def decode(self, z: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            q = self.knf.decode(
+                torch.as_tensor(z[None], dtype=torch.float32), torch.as_tensor(pose[None], dtype=torch.float32)
+            )
+        return q[0].double().numpy()
+
+    def target_pose(self) -> np.ndarray:
+        return self.traj.pose(self.llc.t * self.cfg.llc.world.control_dt)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        options = options or {}
+        duration = self.cfg.llc.episode_s
+        self.traj = options.get("trajectory") or sample_trajectory(
+            self.knf.chain, self.robot, rng, duration, self.cfg.bezier_weights
+        )
+        vel = options.get("velocity")
+        vel = sample_velocity(rng, self.cfg.llc) if vel is None else np.asarray(vel, dtype=float)
+        pose0 = self.traj.pose(0.0)
+        ref0 = self.decode(np.zeros(self.knf.latent_dim), pose0)
+        cmd = Commands(vel=vel, base=ref0[:3], arm=ref0[3:], standing=bool(np.linalg.norm(vel) < 0.1))
+        obs, info = self.llc.reset(seed=int(rng.integers(2**31)), options={"commands": cmd})
+        self.llc.set_reference(ref0, pose0)
+        self.ref_prev = ref0
+        self.z = np.zeros(self.knf.latent_dim)
+        self.errors: dict[str, list[float]] = {"pos": [], "ori": []}
+        return self.llc.observation(), info
+
+    def step(self, action: np.ndarray | None):
+        obs = self.llc.observation()
+        total, smooth = 0.0, 0.0
+        for k in range(self.cfg.decimation):
+            pose = self.target_pose()
+            if k == 0:  # the HLC acts at its own rate; the reference is held in between
+                hlc_action = action if self.learner == "hlc" else (self.hlc_policy(obs) if self.hlc_policy else None)
+                self.z = self.latent(hlc_action)
+            ref = self.decode(self.z, pose)
+            smooth += float(np.sum(np.square(ref - self.ref_prev)))
+            self.ref_prev = ref
+            self.llc.set_reference(ref, pose)
+            obs = self.llc.observation()
+            llc_action = action if self.learner == "llc" else self.llc_policy(obs)
+            obs, r, terminated, truncated, info = self.llc.step(llc_action)
+            total += r * math.exp(-NEG_GAIN * self.cfg.smoothness * smooth)
+            self._record_errors()
+            if terminated or truncated:
+                break
+        if terminated or truncated:
+            info["hlc_episode"] = self.episode_summary(info["llc_episode"])
+        return obs, total, terminated, truncated, info
+
+    # ---- metrics ----------------------------------------------------------------------
+    def _record_errors(self) -> None:
+        c = self.llc.ctx
+        self.errors["pos"].append(float(position_error(c.ee_pos_h, c.cmd.ee_pos)))
+        self.errors["ori"].append(float(orientation_error(c.ee_rot_h, c.cmd.ee_rot)))
+
+    def episode_summary(self, llc_episode: dict) -> dict:
+        settle = self.llc.settle_steps
+        pos, ori = np.array(self.errors["pos"][settle:]), np.array(self.errors["ori"][settle:])
+        return {
+            **llc_episode,
+            "errors": {
+                "ee_pos": float(pos.mean()) if len(pos) else float("nan"),
+                "ee_ori": float(ori.mean()) if len(ori) else float("nan"),
+                **llc_episode["errors"],
+            },
+        }
+
+    def set_curriculum(self, factor: float) -> None:
+        """HLC training keeps the LLC's curriculum at 1 (Sec. III-D.2); accepted for the trainer."""
+
+    def close(self) -> None:
+        self.llc.close()

@@ -1,0 +1,107 @@
+"""PPO plumbing shared by the LLC and HLC stages: vector env + normaliser, model, training run."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from pathlib import Path
+
+import gymnasium as gym
+
+from pake.mdp.curriculum import CurriculumConfig, curriculum_factor
+from pake.rl.callbacks import CURVE_FILE, TrainingCallback
+from pake.rl.ppo_config import PPOConfig
+
+
+def make_vec_env(env_fn: Callable[[int], gym.Env], ppo: PPOConfig, seed: int, norm_path: Path | None = None):
+    """The batched vector env under a VecNormalize (fresh, or with saved statistics)."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from pake.rl.vec_env import BatchedSubprocVecEnv
+
+    venv = BatchedSubprocVecEnv(env_fn, ppo.n_envs, ppo.n_workers)
+    venv.seed(seed)
+    if norm_path is not None:
+        norm = VecNormalize.load(str(norm_path), venv)
+        norm.training = True
+        return norm
+    return VecNormalize(venv, norm_obs=True, norm_reward=ppo.norm_reward, clip_obs=ppo.clip_obs, gamma=ppo.gamma)
+
+
+def build_model(ppo: PPOConfig, seed: int, venv, tb_dir: Path | None):
+    """SB3 PPO with the asymmetric actor-critic and a linear learning-rate decay."""
+    from stable_baselines3 import PPO
+
+    from pake.rl.policy import AsymmetricActorCriticPolicy
+
+    lr0, lr1 = ppo.learning_rate, ppo.lr_final
+    return PPO(
+        AsymmetricActorCriticPolicy,
+        venv,
+        learning_rate=lambda f: lr1 + (lr0 - lr1) * f,  # f: remaining progress 1 → 0
+        n_steps=ppo.n_steps,
+        batch_size=ppo.batch_size,
+        n_epochs=ppo.n_epochs,
+        gamma=ppo.gamma,
+        gae_lambda=ppo.gae_lambda,
+        clip_range=ppo.clip_range,
+        ent_coef=ppo.ent_coef,
+        vf_coef=ppo.vf_coef,
+        max_grad_norm=ppo.max_grad_norm,
+        target_kl=ppo.target_kl,
+        policy_kwargs={"pi": ppo.pi, "vf": ppo.vf, "log_std_init": ppo.log_std_init},
+        tensorboard_log=str(tb_dir) if tb_dir is not None else None,
+        seed=seed,
+        device="cpu",
+        verbose=0,
+    )
+
+
+def load_model(path: Path, venv, tb_dir: Path | None, ppo: PPOConfig | None = None):
+    """A saved PPO continuing on ``venv``; with ``ppo``, its rollout/update settings are applied
+    (fine-tuning a policy trained elsewhere)."""
+    from stable_baselines3 import PPO
+
+    custom = {}
+    if ppo is not None:
+        lr0, lr1 = ppo.learning_rate, ppo.lr_final
+        custom = {
+            "learning_rate": lambda f: lr1 + (lr0 - lr1) * f,
+            "n_steps": ppo.n_steps,
+            "batch_size": ppo.batch_size,
+            "n_epochs": ppo.n_epochs,
+            "ent_coef": ppo.ent_coef,
+            "target_kl": ppo.target_kl,
+        }
+    model = PPO.load(path, env=venv, device="cpu", custom_objects=custom)
+    model.tensorboard_log = str(tb_dir) if tb_dir is not None else None
+    return model
+
+
+def train(
+    model,
+    steps: int,
+    root: Path,
+    ppo: PPOConfig,
+    curriculum: CurriculumConfig | None,
+    progress,
+    label: str,
+    episode_key: str,
+    wall_s0: float = 0.0,
+    reset_num_timesteps: bool = True,
+    total: int | None = None,
+    log: Callable[..., None] | None = None,
+    curve: str = CURVE_FILE,
+) -> TrainingCallback:
+    """``model.learn`` for ``steps`` more env steps with the per-iteration callback; a progress
+    task of ``total`` steps (default: the model's step count + ``steps``)."""
+    batch = ppo.n_envs * ppo.n_steps
+    schedule = (lambda _: 1.0) if curriculum is None else functools.partial(curriculum_factor, curriculum)
+    done = 0 if reset_num_timesteps else int(model.num_timesteps)
+    task = progress.add_task(label, total=total or done + steps, completed=done, rate="")
+    cb = TrainingCallback(
+        root, schedule, batch, ppo.checkpoint_every, progress, task, wall_s0=wall_s0, episode_key=episode_key, log=log, curve=curve
+    )
+    if steps > 0:
+        model.learn(steps, callback=cb, reset_num_timesteps=reset_num_timesteps, tb_log_name=label)
+    return cb

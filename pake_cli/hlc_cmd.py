@@ -1,0 +1,60 @@
+"""HLC commands: ``pake train-hlc`` and ``pake evaluate``."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated
+
+import typer
+
+from pake_cli import options as o
+from pake_cli.app import app, out
+
+
+@app.command("train-hlc")
+def train_hlc(
+    knf: Annotated[str, typer.Option("--knf", help="KNF artifact id or path.")],
+    llc: Annotated[str, typer.Option("--llc", help="Pretrained LLC artifact id or path.")],
+    profile: o.Profile = "local",
+    artifacts_dir: o.ArtifactsDir = None,
+    seed: o.Seed = None,
+    set_: o.Set = None,
+    force: o.Force = False,
+    stamp: o.Stamp = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue after the last finished half-phase.")] = False,
+) -> None:
+    """Train the HLC in the KNF latent space (z = 0.7·tanh(a)) and fine-tune the LLC with it.
+
+    Alternating phases: HLC with the LLC frozen, then LLC with the HLC frozen (paper Sec. III-D).
+    --set size=small picks HLC-small (actor [128, 64], critic [256, 128, 64]) instead of HLC-large.
+    """
+    from stages import train_hlc as stage
+
+    art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), knf, llc, resume=resume)
+    o.write_stamp(stamp, art.id)
+
+
+@app.command("evaluate")
+def evaluate(
+    hlc: Annotated[str, typer.Option("--hlc", help="HLC artifact id or path (its KNF is read from its manifest).")],
+    profile: o.Profile = "local",
+    artifacts_dir: o.ArtifactsDir = None,
+    seed: o.Seed = None,
+    set_: o.Set = None,
+    force: o.Force = False,
+    stamp: o.Stamp = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print Table I as JSON on stdout.")] = False,
+) -> None:
+    """The paper's evaluation (Sec. IV-B): Table I, violin plots, feasible workspace, report.md.
+
+    Every method sees the same fixed EE targets and velocity commands under one seed.
+    """
+    from stages import evaluate as stage
+
+    art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), hlc)
+    o.write_stamp(stamp, art.id)
+    if as_json:
+        print(json.dumps(art.metrics["table"]))
+    else:
+        out.print((art.path / "table_i.md").read_text(), markup=False)
+        out.print(f"report: {art.path / 'report.md'}", soft_wrap=True)

@@ -1,0 +1,187 @@
+"""``pake train-hlc``: PPO in the KNF latent space, with the LLC fine-tuned alongside (Sec. III-D).
+
+Schedule (documented choice: alternating phases): each phase first trains the HLC for
+``hlc_steps`` env steps with the current LLC frozen inside the system env, then fine-tunes the
+LLC for ``llc_steps`` with that HLC frozen inside — "both controllers designed to collaboratively
+achieve the same goal". The artifact holds the HLC (``hlc/``) and the fine-tuned LLC (``llc/``).
+``--resume`` continues after the last finished half-phase.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import torch
+
+from pake.artifacts import Artifact, ArtifactStore
+from pake.errors import PakeError
+from pake.hlc.env import HLCEnvConfig, SystemEnv
+from pake.rl.callbacks import CHECKPOINT_DIR
+from pake.rl.frozen import NORMALIZER_FILE, POLICY_FILE, FrozenPolicy
+from pake.rl.ppo_config import PPOConfig
+from pake.rl.training import build_model, load_model, make_vec_env, train
+from pake.robot import DEFAULT_SPEC, load_spec
+from stages.common import StageOptions, StageRun, resolve_config, summary_table
+
+KIND = "hlc"
+# HLC-large is the paper's network (same as the LLC, Sec. III-D.1); HLC-small a quarter of it.
+SIZES = {"large": ((256, 128), (512, 256, 128)), "small": ((128, 64), (256, 128, 64))}
+STATE_FILE = "phase_state.json"
+
+
+@dataclass
+class HLCTrainConfig:
+    robot: str = DEFAULT_SPEC
+    seed: int = 0
+    size: Literal["large", "small"] = "large"
+    env: HLCEnvConfig = field(default_factory=HLCEnvConfig)
+    phases: int = 4
+    hlc_steps: int = 2_000_000  # per phase
+    llc_steps: int = 1_000_000  # per phase
+    hlc_ppo: PPOConfig = field(default_factory=lambda: PPOConfig(log_std_init=-0.5, ent_coef=0.001))
+    llc_ppo: PPOConfig = field(default_factory=lambda: PPOConfig(learning_rate=1e-4, lr_final=5e-5, ent_coef=0.0))
+
+    def validate(self) -> None:
+        for name, p in (("hlc_ppo", self.hlc_ppo), ("llc_ppo", self.llc_ppo)):
+            if (p.n_envs * p.n_steps) % p.batch_size:
+                raise PakeError(
+                    f"{name}.batch_size={p.batch_size}: must divide n_envs × n_steps = {p.n_envs * p.n_steps}"
+                )
+        if self.phases <= 0:
+            raise PakeError(f"phases={self.phases}: expected at least 1")
+
+
+_SMOKE_PPO = {"n_envs": 2, "n_workers": 0, "n_steps": 64, "batch_size": 64, "n_epochs": 2, "checkpoint_every": 1}
+PROFILES = {
+    "smoke": {
+        "phases": 1,
+        "hlc_steps": 128,
+        "llc_steps": 128,
+        "env.llc.episode_s": 0.5,
+        "env.llc.settle_s": 0.1,
+        **{f"hlc_ppo.{k}": v for k, v in _SMOKE_PPO.items()},
+        **{f"llc_ppo.{k}": v for k, v in _SMOKE_PPO.items()},
+    },
+    "local": {},
+    # The paper: ≈ 1 B env steps for HLC training + LLC fine-tuning (Sec. IV-A).
+    "paper": {"phases": 20, "hlc_steps": 35_000_000, "llc_steps": 15_000_000},
+}
+
+
+def make_system_env(
+    robot: str,
+    cfg: HLCEnvConfig,
+    knf_ref: str,
+    knf_root: str,
+    llc_dir: str | None,
+    hlc_dir: str | None,
+    learner: str,
+    index: int,
+) -> SystemEnv:
+    from pake.knf.decode import Knf
+
+    spec = load_spec(robot)
+    knf = Knf.load(knf_ref, knf_root, spec)
+    llc = FrozenPolicy.load(llc_dir) if llc_dir else None
+    hlc = FrozenPolicy.load(hlc_dir) if hlc_dir else None
+    return SystemEnv(spec, cfg, knf, llc_policy=llc, hlc_policy=hlc, learner=learner)
+
+
+def _state(root: Path) -> dict:
+    try:
+        return json.loads((root / STATE_FILE).read_text())
+    except FileNotFoundError:
+        return {"done": []}
+
+
+def _save_policy(model, venv, directory: Path) -> None:
+    directory.mkdir(parents=True, exist_ok=True)
+    model.save(directory / POLICY_FILE)
+    venv.save(str(directory / NORMALIZER_FILE))
+
+
+def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) -> Artifact:
+    cfg: HLCTrainConfig = resolve_config(HLCTrainConfig, PROFILES, opts)
+    spec = load_spec(cfg.robot)
+    store = ArtifactStore(opts.artifacts_dir)
+    knf_art = store.load(knf_ref, "knf", robot_hash=spec.hash)
+    llc_art = store.load(llc_ref, "llc", robot_hash=spec.hash)
+    cfg.hlc_ppo.pi, cfg.hlc_ppo.vf = SIZES[cfg.size]
+    stage = StageRun(KIND, cfg, opts, inputs={"knf": knf_art, "llc": llc_art})
+    if (done := stage.existing()) is not None:
+        stage.console.print(f"[green]hlc {stage.id} is up to date[/] ({done.path}); --force retrains it")
+        return done
+    root = stage.begin(fresh=not resume).dir
+    state = _state(root) if resume else {"done": []}
+    hlc_dir, llc_dir = root / "hlc", root / "llc"
+    if not llc_dir.exists() or not state["done"]:
+        shutil.rmtree(llc_dir, ignore_errors=True)
+        llc_dir.mkdir()
+        for name in (POLICY_FILE, NORMALIZER_FILE):
+            shutil.copy2(llc_art.path / name, llc_dir / name)
+    torch.set_num_threads(cfg.hlc_ppo.torch_threads)
+    env_fn = functools.partial(make_system_env, cfg.robot, cfg.env, str(knf_art.path), str(store.root))
+    summaries: dict[str, dict] = {}
+    wall = state.get("wall_s", 0.0)
+    with stage.progress() as progress:
+        for phase in range(cfg.phases):
+            for part in ("hlc", "llc"):
+                key = f"{phase}:{part}"
+                if key in state["done"]:
+                    continue
+                p = cfg.hlc_ppo if part == "hlc" else cfg.llc_ppo
+                steps = cfg.hlc_steps if part == "hlc" else cfg.llc_steps
+                if part == "hlc":
+                    fn = functools.partial(env_fn, str(llc_dir), None, "hlc")
+                    venv = make_vec_env(
+                        fn, p, cfg.seed + phase, hlc_dir / NORMALIZER_FILE if hlc_dir.exists() else None
+                    )
+                    model = (
+                        load_model(hlc_dir / POLICY_FILE, venv, root / "tb")
+                        if hlc_dir.exists()
+                        else build_model(p, cfg.seed, venv, root / "tb")
+                    )
+                else:
+                    fn = functools.partial(env_fn, None, str(hlc_dir), "llc")
+                    venv = make_vec_env(fn, p, cfg.seed + phase, llc_dir / NORMALIZER_FILE)
+                    model = load_model(llc_dir / POLICY_FILE, venv, root / "tb", ppo=p)
+                stage.log(f"phase {phase + 1}/{cfg.phases}: training the {part.upper()} for {steps:,} steps")
+                try:
+                    cb = train(
+                        model,
+                        steps,
+                        root,
+                        p,
+                        None,
+                        progress,
+                        f"phase{phase + 1}-{part}",
+                        "hlc_episode",
+                        log=stage.log,
+                        curve=f"learning_curve_{part}.csv",
+                    )
+                    _save_policy(model, venv, hlc_dir if part == "hlc" else llc_dir)
+                finally:
+                    venv.close()
+                wall += cb.wall_s
+                summaries[part] = cb.summary()
+                state["done"].append(key)
+                state["wall_s"] = wall
+                (root / STATE_FILE).write_text(json.dumps(state))
+    shutil.rmtree(root / CHECKPOINT_DIR, ignore_errors=True)  # the saved policies supersede it
+    metrics = {
+        "env_steps": cfg.phases * (cfg.hlc_steps + cfg.llc_steps),
+        "wall_s": round(wall, 1),
+        "size": cfg.size,
+        "hlc": summaries.get("hlc", {}),
+        "llc_finetune": summaries.get("llc", {}),
+    }
+    art = stage.commit(metrics)
+    rows = {"artifact": str(art.path), "env steps": metrics["env_steps"], "wall time [s]": metrics["wall_s"]}
+    rows.update({f"hlc {k}": v for k, v in metrics["hlc"].items() if k.startswith("err_")})
+    stage.console.print(summary_table(f"train-hlc {art.id}", rows))
+    return art

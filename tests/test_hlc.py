@@ -1,0 +1,101 @@
+"""HLC system env, train-hlc and evaluate on smoke artifacts (paper Sec. III-D, IV-B)."""
+
+from __future__ import annotations
+
+import io
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rich.console import Console
+
+from pake.errors import PakeError
+from pake.hlc.env import LATENT_SCALE, HLCEnvConfig, SystemEnv
+from pake.robot import load_spec
+from stages import evaluate, gen_dataset, train_hlc, train_knf, train_llc
+from stages.common import StageOptions
+
+SPEC = load_spec()
+
+
+def opts(root: Path, *sets: str, profile: str = "smoke") -> StageOptions:
+    return StageOptions(profile=profile, artifacts_dir=root, overrides=list(sets), console=Console(file=io.StringIO()))
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory):
+    """dataset → knf, llc → hlc at the smoke profile, in one artifact root."""
+    root = tmp_path_factory.mktemp("pipe")
+    ds = gen_dataset.run(opts(root), workers=1)
+    knf = train_knf.run(opts(root), ds.id)
+    llc = train_llc.run(opts(root, "ppo.n_workers=0"))
+    hlc = train_hlc.run(opts(root), knf.id, llc.id)
+    return root, knf, llc, hlc
+
+
+def test_action_to_latent_is_scaled_tanh(pipeline):
+    from pake.knf.decode import Knf
+
+    root, knf_art, _, hlc = pipeline
+    knf = Knf.load(knf_art.id, root, SPEC)
+    from pake.rl.frozen import FrozenPolicy
+
+    env = SystemEnv(SPEC, HLCEnvConfig(), knf, llc_policy=FrozenPolicy.load(hlc.path / "llc"), learner="hlc")
+    a = np.array([0.0, 1.0, -1.0, 10.0] + [0.5] * 8)
+    z = env.latent(a)
+    assert z[:3] == pytest.approx([0.0, LATENT_SCALE * np.tanh(1.0), -LATENT_SCALE * np.tanh(1.0)])
+    assert abs(z[3]) < LATENT_SCALE  # bounded by the latent scale
+    assert np.array_equal(env.latent(None), np.zeros(12))  # (−)HLC: z = 0
+    obs, _ = env.reset(seed=0)
+    obs2, r, term, trunc, info = env.step(np.zeros(12, np.float32))
+    assert obs2["actor"].shape == obs["actor"].shape and np.isfinite(r)
+    # The decoded reference became the LLC's torso command and arm targets.
+    ref = env.ref_prev
+    assert np.allclose(env.llc.cmd.base, ref[:3]) and np.allclose(env.llc.q_target[12:], ref[3:])
+    env.close()
+
+
+def test_train_hlc_artifact_holds_hlc_and_finetuned_llc(pipeline):
+    _, knf, llc, hlc = pipeline
+    for sub in ("hlc", "llc"):
+        assert (hlc.path / sub / "policy.zip").is_file() and (hlc.path / sub / "vecnormalize.pkl").is_file()
+    assert hlc.manifest["inputs"]["knf"]["id"] == knf.id and hlc.manifest["inputs"]["llc"]["id"] == llc.id
+    assert not hlc.verify()
+
+
+def test_episode_specs_are_one_per_seed_and_shared_by_methods():
+    cfg = evaluate.EvaluateConfig(episodes=5, seed=3)
+    a, b = evaluate.episode_specs(cfg, SPEC), evaluate.episode_specs(cfg, SPEC)
+    assert all(np.array_equal(x["target"], y["target"]) and np.array_equal(x["velocity"], y["velocity"]) for x, y in zip(a, b))
+    other = evaluate.episode_specs(evaluate.EvaluateConfig(episodes=5, seed=4), SPEC)
+    assert not np.array_equal(a[0]["target"], other[0]["target"])
+    # The target is fixed over the episode.
+    traj = a[0]["trajectory"]
+    assert np.allclose(traj.pose(0.0), traj.pose(cfg.episode_s / 2)) and np.allclose(traj.pose(0.0), a[0]["target"])
+
+
+def test_evaluate_writes_table_i_and_report(pipeline):
+    root, _, _, hlc = pipeline
+    art = evaluate.run(opts(root), hlc.id)
+    for name in ("table_i.md", "table_i.csv", "table_i.json", "episodes.csv", "violin.png", "report.md"):
+        assert (art.path / name).is_file(), name
+    table = art.metrics["table"]
+    assert set(table) == {"PAKE", "(-)HLC"}
+    assert set(table["PAKE"]["errors"]) == {"ee_pos", "ee_ori", "vel_xy", "yaw_rate"}
+    assert "![violin plot](violin.png)" in (art.path / "report.md").read_text()
+
+
+def test_evaluate_refuses_bad_inputs(pipeline, tmp_path):
+    root, _, _, hlc = pipeline
+    with pytest.raises(PakeError, match="not found"):
+        evaluate.run(opts(root), "no-such-hlc")
+    with pytest.raises(PakeError, match="unknown"):
+        evaluate.run(opts(root, "methods=['PAKE', 'VBC']"), hlc.id)
+    # A robot spec that differs (here: one changed gain) makes every artifact "built for another robot".
+    spec_dir = tmp_path / "robot"
+    shutil.copytree(SPEC.path.parent, spec_dir)
+    toml = spec_dir / SPEC.path.name
+    toml.write_text(toml.read_text().replace("legs_kp = 100.0", "legs_kp = 101.0"))
+    with pytest.raises(PakeError, match="built for robot"):
+        evaluate.run(opts(root, f"robot={toml}"), hlc.id)
