@@ -23,8 +23,8 @@ from pake.errors import PakeError
 from pake.eval.metrics import summarize as stats
 from pake.llc.commands_file import load_commands
 from pake.llc.env import LLCEnv, LLCEnvConfig
-from pake.rl.frozen import FrozenPolicy
 from pake.mdp.commands import Commands, CommandSampler
+from pake.rl.frozen import FrozenPolicy
 from pake.robot import load_spec
 
 ERRORS = ("vel_xy", "yaw_rate", "height", "roll", "pitch")

@@ -12,8 +12,8 @@ from pake.artifacts import ArtifactStore
 from pake.config import from_dict
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
-from pake.rl.frozen import FrozenPolicy
 from pake.mdp.commands import Commands, CommandSampler
+from pake.rl.frozen import FrozenPolicy
 from pake.robot import load_spec
 
 

@@ -67,7 +67,9 @@ def test_train_hlc_artifact_holds_hlc_and_finetuned_llc(pipeline):
 def test_episode_specs_are_one_per_seed_and_shared_by_methods():
     cfg = evaluate.EvaluateConfig(episodes=5, seed=3)
     a, b = evaluate.episode_specs(cfg, SPEC), evaluate.episode_specs(cfg, SPEC)
-    assert all(np.array_equal(x["target"], y["target"]) and np.array_equal(x["velocity"], y["velocity"]) for x, y in zip(a, b))
+    assert all(
+        np.array_equal(x["target"], y["target"]) and np.array_equal(x["velocity"], y["velocity"]) for x, y in zip(a, b)
+    )
     other = evaluate.episode_specs(evaluate.EvaluateConfig(episodes=5, seed=4), SPEC)
     assert not np.array_equal(a[0]["target"], other[0]["target"])
     # The target is fixed over the episode.
