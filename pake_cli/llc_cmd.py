@@ -119,7 +119,10 @@ Robot = Annotated[str, typer.Option(help="Robot spec the policy was trained for.
 
 @app.command("render")
 def render(
-    llc: Annotated[str, typer.Option("--llc", help="LLC artifact id or path.")],
+    llc: Annotated[Optional[str], typer.Option("--llc", help="LLC artifact id or path.")] = None,
+    hlc: Annotated[
+        Optional[str], typer.Option("--hlc", help="HLC artifact: the whole system tracking a Bézier EE trajectory.")
+    ] = None,
     out_file: Annotated[Path, typer.Option("--out", help="Output .gif or .mp4.")] = Path("llc.gif"),
     seconds: Annotated[float, typer.Option(help="Duration [s].")] = 6.0,
     fps: Annotated[int, typer.Option(help="Frames per second of the video.")] = 20,
@@ -133,12 +136,18 @@ def render(
     roll: Roll = None,
     pitch: Pitch = None,
 ) -> None:
-    """Render a policy headless (TinyRenderer) to a GIF/MP4, with the commands overlaid."""
+    """Render a policy headless (TinyRenderer) to a GIF/MP4: an LLC with its commands overlaid,
+    or (--hlc) the whole system tracking a random Bézier EE trajectory, the target drawn in red."""
     from pake.artifacts import ArtifactStore
-    from stages.render import render_llc
+    from stages.render import render_hlc, render_llc
 
+    if (llc is None) == (hlc is None):
+        raise PakeError("render: give exactly one of --llc or --hlc")
     store = ArtifactStore(o.artifacts_root(artifacts_dir))
-    path = render_llc(llc, store, robot, out_file, seconds, fps, seed or 0, _command(vx, vy, wz, h, roll, pitch))
+    if hlc is not None:
+        path = render_hlc(hlc, store, robot, out_file, seconds, fps, seed or 0)
+    else:
+        path = render_llc(llc, store, robot, out_file, seconds, fps, seed or 0, _command(vx, vy, wz, h, roll, pitch))
     out.print(f"wrote {path}", soft_wrap=True)
 
 

@@ -7,14 +7,17 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pybullet as p
 
 from pake.artifacts import ArtifactStore
 from pake.config import from_dict
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
 from pake.mdp.commands import Commands, CommandSampler
+from pake.mdp.frames import rot_z
 from pake.rl.frozen import FrozenPolicy
 from pake.robot import load_spec
+from pake.sim.render import overlay
 
 
 def _setup(llc_ref: str, store: ArtifactStore, robot: str, gui: bool, command: dict | None, seed: int):
@@ -78,3 +81,53 @@ def play_llc(llc_ref: str, store: ArtifactStore, robot: str, seed: int, command:
         if terminated or truncated:
             obs, _ = env.reset(options={"commands": cmd if command else env.sampler.sample(rng, 1.0)})
         time.sleep(max(0.0, dt - (time.perf_counter() - t0)))
+
+
+def _target_marker(world) -> int:
+    """A visual-only sphere (no collision, no mass) that shows the EE target in renders."""
+    vis = p.createVisualShape(p.GEOM_SPHERE, radius=0.03, rgbaColor=[1, 0.2, 0.1, 0.9], physicsClientId=world.cid)
+    return p.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, physicsClientId=world.cid)
+
+
+def render_hlc(hlc_ref: str, store: ArtifactStore, robot: str, out: Path, seconds: float, fps: int, seed: int) -> Path:
+    """The whole system (PAKE) tracking a random Bézier EE trajectory while walking, target drawn."""
+    import imageio.v2 as imageio
+
+    from pake.eval.methods import METHODS, MethodInputs
+    from pake.hlc.env import HLCEnvConfig
+
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise PakeError(f"--out {out}: expected a .gif or .mp4 file")
+    spec = load_spec(robot)
+    hlc = store.load(hlc_ref, "hlc", robot_hash=spec.hash)
+    knf = store.load(hlc.manifest["inputs"]["knf"]["id"], "knf", robot_hash=spec.hash)
+    cfg = from_dict(HLCEnvConfig, hlc.config["env"], source=f"hlc {hlc.path} config:")
+    cfg.llc.episode_s = seconds
+    env = METHODS["PAKE"].build(MethodInputs(spec, cfg, str(knf.path), str(store.root), hlc.path))
+    env.reset(seed=seed)
+    world = env.llc.world
+    marker = _target_marker(world)
+    every = max(1, round(1.0 / (fps * cfg.llc.world.control_dt * cfg.decimation)))
+    frames, k = [], 0
+    while True:
+        _, _, terminated, truncated, _ = env.step(None)
+        if k % every == 0:
+            c = env.llc.ctx
+            target_w = rot_z(c.yaw) @ c.cmd.ee_pos + np.array([c.state.base_pos[0], c.state.base_pos[1], 0.0])
+            p.resetBasePositionAndOrientation(marker, target_w.tolist(), [0, 0, 0, 1], physicsClientId=world.cid)
+            err = float(np.linalg.norm(c.ee_pos_h - c.cmd.ee_pos))
+            frame = env.llc.render()
+            t = env.llc.t * cfg.llc.world.control_dt
+            frames.append(overlay(frame, [f"PAKE   EE target (red) error {err:.3f} m   t {t:.1f} s"], bottom=True))
+        k += 1
+        if terminated or truncated:
+            break
+    env.close()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.stem + ".tmp" + out.suffix)
+    if out.suffix.lower() == ".gif":
+        imageio.mimsave(tmp, frames, duration=1000.0 / fps, loop=0)
+    else:
+        imageio.mimsave(tmp, frames, fps=fps)
+    tmp.rename(out)
+    return out

@@ -101,3 +101,14 @@ def test_evaluate_refuses_bad_inputs(pipeline, tmp_path):
     toml.write_text(toml.read_text().replace("legs_kp = 100.0", "legs_kp = 101.0"))
     with pytest.raises(PakeError, match="built for robot"):
         evaluate.run(opts(root, f"robot={toml}"), hlc.id)
+
+
+def test_render_hlc_draws_the_whole_system(pipeline, tmp_path):
+    from pake.artifacts import ArtifactStore
+    from stages.render import render_hlc
+
+    root, _, _, hlc = pipeline
+    gif = render_hlc(hlc.id, ArtifactStore(root), str(SPEC.path), tmp_path / "h.gif", 0.2, 10, 0)
+    assert gif.is_file() and gif.stat().st_size > 1000
+    with pytest.raises(PakeError, match="--out"):
+        render_hlc(hlc.id, ArtifactStore(root), str(SPEC.path), tmp_path / "h.avi", 0.2, 10, 0)

@@ -27,12 +27,15 @@ def camera_image(world: SimWorld, distance: float = 1.6, elevation: float = -20.
     return np.asarray(rgba, dtype=np.uint8).reshape(HEIGHT, WIDTH, 4)[:, :, :3]
 
 
-def overlay(frame: np.ndarray, lines: list[str]) -> np.ndarray:
+def overlay(frame: np.ndarray, lines: list[str], bottom: bool = False) -> np.ndarray:
+    """Text lines on a white band at the top (or bottom) of the frame."""
     img = Image.fromarray(frame)
     draw = ImageDraw.Draw(img)
-    draw.rectangle([0, 0, WIDTH, 14 * len(lines) + 6], fill=(255, 255, 255))
+    band = 14 * len(lines) + 6
+    y0 = HEIGHT - band if bottom else 0
+    draw.rectangle([0, y0, WIDTH, y0 + band], fill=(255, 255, 255))
     for i, line in enumerate(lines):
-        draw.text((6, 3 + 14 * i), line, fill=(0, 0, 0))
+        draw.text((6, y0 + 3 + 14 * i), line, fill=(0, 0, 0))
     return np.asarray(img)
 
 
