@@ -14,13 +14,14 @@ import json
 import multiprocessing as mp
 import sys
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from pake.artifacts import Artifact, ArtifactStore
+from pake.config import from_dict
 from pake.errors import PakeError
 from pake.eval.methods import METHODS, MethodInputs
 from pake.eval.metrics import feasible_workspace, summarize
@@ -48,7 +49,6 @@ class EvaluateConfig:
     settle_s: float = 2.0  # Sec. IV-C
     workers: int = 2
     methods: tuple[str, ...] = ("PAKE", "(-)HLC")
-    env: HLCEnvConfig = field(default_factory=HLCEnvConfig)
 
     def validate(self) -> None:
         unknown = [m for m in self.methods if m not in METHODS]
@@ -61,7 +61,7 @@ class EvaluateConfig:
 PROFILES = {"smoke": {"episodes": 4, "episode_s": 1.0, "settle_s": 0.3}, "local": {}, "paper": {"episodes": 4000}}
 
 
-def episode_specs(cfg: EvaluateConfig, spec) -> list[dict]:
+def episode_specs(cfg: EvaluateConfig, spec, env: HLCEnvConfig) -> list[dict]:
     """The targets and commands of every episode: a pure function of the seed (shared by methods)."""
     rng = np.random.default_rng(cfg.seed)
     chain = PartialChain.from_spec(spec)
@@ -76,7 +76,7 @@ def episode_specs(cfg: EvaluateConfig, spec) -> list[dict]:
                 "index": i,
                 "seed": cfg.seed * 1_000_003 + i,
                 "target": poses[i],
-                "velocity": sample_velocity(rng, cfg.env.llc),
+                "velocity": sample_velocity(rng, env.llc),
                 "trajectory": RationalBezier(np.tile(p, (4, 1)), np.ones(4), q, q, cfg.episode_s),
             }
         )
@@ -130,14 +130,16 @@ def run(opts: StageOptions, hlc_ref: str) -> Artifact:
     if knf_id is None:
         raise PakeError(f"artifact {hlc.path}: records no knf input")
     knf = store.load(knf_id, "knf", robot_hash=spec.hash)
-    cfg.env.llc.episode_s, cfg.env.llc.settle_s = cfg.episode_s, cfg.settle_s
+    # The system is evaluated with the env it was trained in; only the episode timing is ours.
+    env = from_dict(HLCEnvConfig, hlc.config["env"], source=f"hlc {hlc.path} config:")
+    env.llc.episode_s, env.llc.settle_s = cfg.episode_s, cfg.settle_s
     stage = StageRun(KIND, cfg, opts, inputs={"hlc": hlc, "knf": knf})
     if (done := stage.existing()) is not None:
         stage.console.print(f"[green]report {stage.id} is up to date[/] ({done.path})")
         return done
     root = stage.begin(fresh=True).dir
-    inputs = MethodInputs(spec, cfg.env, str(knf.path), str(store.root), hlc.path)
-    episodes = episode_specs(cfg, spec)
+    inputs = MethodInputs(spec, env, str(knf.path), str(store.root), hlc.path)
+    episodes = episode_specs(cfg, spec, env)
     records: list[dict] = []
     ctx = mp.get_context("fork" if sys.platform == "linux" else "spawn")
     for name in cfg.methods:

@@ -19,8 +19,10 @@ from typing import Literal
 import torch
 
 from pake.artifacts import Artifact, ArtifactStore
+from pake.config import to_dict
 from pake.errors import PakeError
 from pake.hlc.env import HLCEnvConfig, SystemEnv
+from pake.llc.env import LLCEnvConfig
 from pake.rl.callbacks import CHECKPOINT_DIR
 from pake.rl.frozen import NORMALIZER_FILE, POLICY_FILE, FrozenPolicy
 from pake.rl.ppo_config import PPOConfig
@@ -92,6 +94,21 @@ def make_system_env(
     return SystemEnv(spec, cfg, knf, llc_policy=llc, hlc_policy=hlc, learner=learner)
 
 
+# LLC env settings that define what the pretrained LLC observes and how its actions act.
+LLC_INTERFACE = ("obs", "world", "action_scale", "action_clip")
+
+
+def check_llc_env(env: LLCEnvConfig, llc_art: Artifact) -> None:
+    """Refuse an HLC env whose LLC interface differs from the one the LLC was trained with."""
+    ours, theirs = to_dict(env), llc_art.config["env"]
+    bad = [k for k in LLC_INTERFACE if ours[k] != theirs.get(k)]
+    if bad:
+        raise PakeError(
+            f"artifact {llc_art.path}: trained with other env.{bad[0]} settings than env.llc.{bad[0]} here "
+            f"(set them equal with --set env.llc.{bad[0]}.…)"
+        )
+
+
 def _state(root: Path) -> dict:
     try:
         return json.loads((root / STATE_FILE).read_text())
@@ -100,9 +117,14 @@ def _state(root: Path) -> dict:
 
 
 def _save_policy(model, venv, directory: Path) -> None:
-    directory.mkdir(parents=True, exist_ok=True)
-    model.save(directory / POLICY_FILE)
-    venv.save(str(directory / NORMALIZER_FILE))
+    """Policy + normaliser into ``directory``, replaced as a whole (a crash keeps the old pair)."""
+    tmp = directory.with_name(directory.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    model.save(tmp / POLICY_FILE)
+    venv.save(str(tmp / NORMALIZER_FILE))
+    shutil.rmtree(directory, ignore_errors=True)
+    tmp.rename(directory)
 
 
 def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) -> Artifact:
@@ -112,6 +134,7 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
     knf_art = store.load(knf_ref, "knf", robot_hash=spec.hash)
     llc_art = store.load(llc_ref, "llc", robot_hash=spec.hash)
     cfg.hlc_ppo.pi, cfg.hlc_ppo.vf = SIZES[cfg.size]
+    check_llc_env(cfg.env.llc, llc_art)
     stage = StageRun(KIND, cfg, opts, inputs={"knf": knf_art, "llc": llc_art})
     if (done := stage.existing()) is not None:
         stage.console.print(f"[green]hlc {stage.id} is up to date[/] ({done.path}); --force retrains it")
@@ -136,22 +159,23 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
                     continue
                 p = cfg.hlc_ppo if part == "hlc" else cfg.llc_ppo
                 steps = cfg.hlc_steps if part == "hlc" else cfg.llc_steps
+                seed = cfg.seed + 7919 * phase + (part == "llc")  # fresh episodes every half-phase
+                has_hlc = (hlc_dir / POLICY_FILE).is_file()
                 if part == "hlc":
                     fn = functools.partial(env_fn, str(llc_dir), None, "hlc")
-                    venv = make_vec_env(
-                        fn, p, cfg.seed + phase, hlc_dir / NORMALIZER_FILE if hlc_dir.exists() else None
-                    )
-                    model = (
-                        load_model(hlc_dir / POLICY_FILE, venv, root / "tb")
-                        if hlc_dir.exists()
-                        else build_model(p, cfg.seed, venv, root / "tb")
-                    )
+                    norm = hlc_dir / NORMALIZER_FILE if has_hlc else None
                 else:
                     fn = functools.partial(env_fn, None, str(hlc_dir), "llc")
-                    venv = make_vec_env(fn, p, cfg.seed + phase, llc_dir / NORMALIZER_FILE)
-                    model = load_model(llc_dir / POLICY_FILE, venv, root / "tb", ppo=p)
+                    norm = llc_dir / NORMALIZER_FILE
                 stage.log(f"phase {phase + 1}/{cfg.phases}: training the {part.upper()} for {steps:,} steps")
+                venv = make_vec_env(fn, p, seed, norm)
                 try:
+                    if part == "llc":
+                        model = load_model(llc_dir / POLICY_FILE, venv, root / "tb", ppo=p)
+                    elif has_hlc:
+                        model = load_model(hlc_dir / POLICY_FILE, venv, root / "tb")
+                    else:
+                        model = build_model(p, cfg.seed, venv, root / "tb")
                     cb = train(
                         model,
                         steps,
@@ -163,6 +187,7 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
                         "hlc_episode",
                         log=stage.log,
                         curve=f"learning_curve_{part}.csv",
+                        seed=seed,
                     )
                     _save_policy(model, venv, hlc_dir if part == "hlc" else llc_dir)
                 finally:
@@ -174,7 +199,8 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
                 (root / STATE_FILE).write_text(json.dumps(state))
     shutil.rmtree(root / CHECKPOINT_DIR, ignore_errors=True)  # the saved policies supersede it
     metrics = {
-        "env_steps": cfg.phases * (cfg.hlc_steps + cfg.llc_steps),
+        # HLC steps are ``decimation`` LLC steps each; counted here in LLC (simulation) steps.
+        "env_steps": cfg.phases * (cfg.hlc_steps * cfg.env.decimation + cfg.llc_steps),
         "wall_s": round(wall, 1),
         "size": cfg.size,
         "hlc": summaries.get("hlc", {}),

@@ -18,7 +18,7 @@ import torch
 from pake.artifacts import Artifact
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
-from pake.rl.callbacks import CHECKPOINT_DIR, CURVE_FILE, load_checkpoint_state, save_checkpoint
+from pake.rl.callbacks import CHECKPOINT_DIR, CURVE_FILE, load_checkpoint_state, save_checkpoint, truncate_curve
 from pake.rl.frozen import NORMALIZER_FILE, POLICY_FILE
 from pake.rl.ppo_config import PPOConfig
 from pake.rl.training import build_model, load_model, make_vec_env, train
@@ -96,6 +96,12 @@ def run(opts: StageOptions, resume: bool = False) -> Artifact:
     try:
         if state:
             model = load_model(ck / "model.zip", venv, root / "tb")
+            if model.num_timesteps != state["num_timesteps"]:
+                raise PakeError(
+                    f"{ck}: checkpoint is inconsistent (model at {model.num_timesteps:,} steps, state at "
+                    f"{state['num_timesteps']:,}); rerun without --resume"
+                )
+            truncate_curve(root / CURVE_FILE, state["num_timesteps"])
             stage.log(f"resuming from step {state['num_timesteps']:,} ({state['wall_s']:.0f} s of training)")
         else:
             (root / CURVE_FILE).unlink(missing_ok=True)
@@ -120,6 +126,7 @@ def run(opts: StageOptions, resume: bool = False) -> Artifact:
                 reset_num_timesteps=state is None,
                 total=p.total_timesteps,
                 log=stage.log,
+                seed=cfg.seed + done_steps,
             )
         save_checkpoint(model, root, cb.wall_s)
         model.save(root / POLICY_FILE)

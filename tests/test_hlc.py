@@ -51,7 +51,7 @@ def test_action_to_latent_is_scaled_tanh(pipeline):
     obs2, r, term, trunc, info = env.step(np.zeros(12, np.float32))
     assert obs2["actor"].shape == obs["actor"].shape and np.isfinite(r)
     # The decoded reference became the LLC's torso command and arm targets.
-    ref = env.ref_prev
+    ref = env.ref_applied
     assert np.allclose(env.llc.cmd.base, ref[:3]) and np.allclose(env.llc.q_target[12:], ref[3:])
     env.close()
 
@@ -65,12 +65,12 @@ def test_train_hlc_artifact_holds_hlc_and_finetuned_llc(pipeline):
 
 
 def test_episode_specs_are_one_per_seed_and_shared_by_methods():
-    cfg = evaluate.EvaluateConfig(episodes=5, seed=3)
-    a, b = evaluate.episode_specs(cfg, SPEC), evaluate.episode_specs(cfg, SPEC)
+    cfg, env = evaluate.EvaluateConfig(episodes=5, seed=3), HLCEnvConfig()
+    a, b = evaluate.episode_specs(cfg, SPEC, env), evaluate.episode_specs(cfg, SPEC, env)
     assert all(
         np.array_equal(x["target"], y["target"]) and np.array_equal(x["velocity"], y["velocity"]) for x, y in zip(a, b)
     )
-    other = evaluate.episode_specs(evaluate.EvaluateConfig(episodes=5, seed=4), SPEC)
+    other = evaluate.episode_specs(evaluate.EvaluateConfig(episodes=5, seed=4), SPEC, env)
     assert not np.array_equal(a[0]["target"], other[0]["target"])
     # The target is fixed over the episode.
     traj = a[0]["trajectory"]
@@ -94,6 +94,10 @@ def test_evaluate_refuses_bad_inputs(pipeline, tmp_path):
         evaluate.run(opts(root), "no-such-hlc")
     with pytest.raises(PakeError, match="unknown"):
         evaluate.run(opts(root, "methods=['PAKE', 'VBC']"), hlc.id)
+    # An HLC env whose LLC interface differs from the pretrained LLC's is refused.
+    _, knf, llc, _ = pipeline
+    with pytest.raises(PakeError, match="env.action_scale"):
+        train_hlc.run(opts(root, "env.llc.action_scale=0.5"), knf.id, llc.id)
     # A robot spec that differs (here: one changed gain) makes every artifact "built for another robot".
     spec_dir = tmp_path / "robot"
     shutil.copytree(SPEC.path.parent, spec_dir)

@@ -181,7 +181,7 @@ def test_resume_continues_the_step_counter_and_curriculum(tmp_path, monkeypatch)
     monkeypatch.setattr(callbacks.TrainingCallback, "_on_rollout_end", orig)
     partial = next((tmp_path / "llc").glob(".partial-*"))
     state = json.loads((partial / "checkpoint" / "state.json").read_text())
-    assert state["num_timesteps"] == 256
+    assert state["num_timesteps"] == 128  # checkpointed after the first update, not mid-iteration
     art = train_llc.run(opts(tmp_path, *three), resume=True)
     assert art.metrics["env_steps"] == 384
     rows = (art.path / "learning_curve.csv").read_text().splitlines()
@@ -190,7 +190,7 @@ def test_resume_continues_the_step_counter_and_curriculum(tmp_path, monkeypatch)
     lam = [float(r.split(",")[header.index("curriculum")]) for r in rows[1:]]
     assert steps == [128, 256, 384]
     assert lam == sorted(lam) and lam[-1] > lam[0]  # the curriculum continued, not restarted
-    assert "resuming from step 256" in (art.path / "log.txt").read_text()
+    assert "resuming from step 128" in (art.path / "log.txt").read_text()
 
 
 def test_eval_llc_and_render_on_the_smoke_policy(smoke_llc, tmp_path):
@@ -244,3 +244,16 @@ def test_env_config_round_trips_through_a_manifest():
 
     cfg = replace(LLCEnvConfig(), episode_s=3.0)
     assert from_dict(LLCEnvConfig, json.loads(json.dumps(to_dict(cfg)))) == cfg
+
+
+def _broken_env(index: int):
+    if index >= 0:
+        raise RuntimeError("no robot here")
+    return LLCEnv(SPEC, SHORT)
+
+
+def test_vec_env_reports_a_worker_failure_instead_of_hanging():
+    from pake.rl.vec_env import BatchedSubprocVecEnv
+
+    with pytest.raises(RuntimeError, match="no robot here"):
+        BatchedSubprocVecEnv(_broken_env, 2, 2)

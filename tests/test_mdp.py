@@ -176,7 +176,7 @@ def test_reward_combines_as_rpos_times_exp_of_rneg():
     r_pos = sum(v for k, v in parts.items() if R.TERMS[k][1] == "pos")
     r_neg = sum(v for k, v in parts.items() if R.TERMS[k][1] == "neg")
     assert r_neg < 0
-    assert total == pytest.approx(r_pos * math.exp(0.1 * r_neg))
+    assert total == pytest.approx(max(r_pos, 0.0) * math.exp(0.1 * r_neg))
     assert set(parts) == set(R.TERMS)
 
 
@@ -285,3 +285,12 @@ def test_fall_conditions():
     assert fallen(ctx_of(make_state(base_pos=np.array([0, 0, 0.1]))), cfg)
     tilted = quat_xyzw_from_matrix(rot_rp(1.2, 0.0))
     assert fallen(ctx_of(make_state(base_quat=tilted)), cfg)
+
+
+def test_negative_task_reward_is_floored_so_penalties_never_pay():
+    feet = FeetTimers(4)
+    feet.reset(np.zeros(4, dtype=bool))
+    feet.update(np.ones(4, dtype=bool), 0.01)  # four touchdowns after 0.01 s of air: airtime < 0
+    cfg = R.RewardConfig(velocity_tracking=0.0, ee_pose_tracking=0.0)
+    total, parts = R.Reward(cfg)(ctx_of(feet=feet))
+    assert parts["airtime"] < 0 and total == 0.0

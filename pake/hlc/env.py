@@ -25,6 +25,7 @@ from pake.eval.metrics import orientation_error, position_error
 from pake.hlc.bezier import WEIGHT_RANGE, RationalBezier, sample_trajectory
 from pake.llc.env import LLCEnv, LLCEnvConfig
 from pake.mdp.commands import Commands, lerp_range
+from pake.mdp.frames import quat_wxyz_to_matrix
 from pake.mdp.rewards import NEG_GAIN
 from pake.robot import RobotSpec
 
@@ -71,8 +72,11 @@ class SystemEnv(gym.Env):
         dim = knf.latent_dim if learner == "hlc" else self.llc.action_space.shape[0]
         clip = cfg.action_clip if learner == "hlc" else cfg.llc.action_clip
         self.action_space = gym.spaces.Box(-clip, clip, (dim,), np.float32)
+        if cfg.decimation < 1:
+            raise ValueError(f"decimation={cfg.decimation}: expected at least 1")
         self.traj: RationalBezier | None = None
-        self.ref_prev = np.zeros(spec.ref_dim)
+        self.ref_applied: np.ndarray | None = None
+        self.ref_pending = np.zeros(spec.ref_dim)
         self.z = np.zeros(knf.latent_dim)
 
     # ---- the loop ---------------------------------------------------------------------
@@ -93,6 +97,24 @@ class SystemEnv(gym.Env):
     def target_pose(self) -> np.ndarray:
         return self.traj.pose(self.llc.t * self.cfg.llc.world.control_dt)
 
+    def _prepare(self, z: np.ndarray) -> None:
+        """Decode the reference for the coming LLC step (current EE target) and hand it to the
+        LLC, so the next observation already shows it — what a frozen LLC and a learning one see."""
+        pose = self.target_pose()
+        self.ref_pending = self.decode(z, pose)
+        self.llc.set_reference(self.ref_pending, pose)
+
+    def _llc_step(self, llc_action: np.ndarray):
+        """One LLC step on the prepared reference; the smoothness penalty joins r_neg per step."""
+        d = 0.0 if self.ref_applied is None else float(np.sum(np.square(self.ref_pending - self.ref_applied)))
+        self.ref_applied = self.ref_pending
+        obs, r, terminated, truncated, info = self.llc.step(llc_action)
+        self._record_errors()
+        return obs, r * math.exp(-NEG_GAIN * self.cfg.smoothness * d), terminated, truncated, info
+
+    def _hlc_latent(self, obs: dict) -> np.ndarray:
+        return self.latent(self.hlc_policy(obs) if self.hlc_policy is not None else None)
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         rng = self.np_random
@@ -105,36 +127,45 @@ class SystemEnv(gym.Env):
         vel = sample_velocity(rng, self.cfg.llc) if vel is None else np.asarray(vel, dtype=float)
         pose0 = self.traj.pose(0.0)
         ref0 = self.decode(np.zeros(self.knf.latent_dim), pose0)
-        cmd = Commands(vel=vel, base=ref0[:3], arm=ref0[3:], standing=bool(np.linalg.norm(vel) < 0.1))
-        obs, info = self.llc.reset(seed=int(rng.integers(2**31)), options={"commands": cmd})
-        self.llc.set_reference(ref0, pose0)
-        self.ref_prev = ref0
-        self.z = np.zeros(self.knf.latent_dim)
+        standing = bool(np.linalg.norm(vel) < self.cfg.llc.commands.standing_speed)
+        cmd = Commands(
+            vel=vel,
+            base=ref0[:3],
+            arm=ref0[3:],
+            ee_pos=pose0[:3],
+            ee_rot=quat_wxyz_to_matrix(pose0[3:]),
+            standing=standing,
+        )
+        _, info = self.llc.reset(seed=int(rng.integers(2**31)), options={"commands": cmd})
+        self.ref_applied = None
         self.errors: dict[str, list[float]] = {"pos": [], "ori": []}
+        self.z = np.zeros(self.knf.latent_dim) if self.learner == "hlc" else self._hlc_latent(self.llc.observation())
+        self._prepare(self.z)
         return self.llc.observation(), info
 
     def step(self, action: np.ndarray | None):
-        obs = self.llc.observation()
-        total, smooth = 0.0, 0.0
-        for k in range(self.cfg.decimation):
-            pose = self.target_pose()
-            if k == 0:  # the HLC acts at its own rate; the reference is held in between
-                hlc_action = action if self.learner == "hlc" else (self.hlc_policy(obs) if self.hlc_policy else None)
-                self.z = self.latent(hlc_action)
-            ref = self.decode(self.z, pose)
-            smooth += float(np.sum(np.square(ref - self.ref_prev)))
-            self.ref_prev = ref
-            self.llc.set_reference(ref, pose)
-            obs = self.llc.observation()
-            llc_action = action if self.learner == "llc" else self.llc_policy(obs)
-            obs, r, terminated, truncated, info = self.llc.step(llc_action)
-            total += r * math.exp(-NEG_GAIN * self.cfg.smoothness * smooth)
-            self._record_errors()
-            if terminated or truncated:
-                break
+        """learner "hlc": one HLC step (``decimation`` LLC steps, the frozen LLC acting);
+        learner "llc" or None (evaluation): one LLC step, the frozen HLC (if any) re-choosing z
+        every ``decimation`` steps."""
+        if self.learner == "hlc":
+            self.z = self.latent(action)
+            total = 0.0
+            for k in range(self.cfg.decimation):
+                self._prepare(self.z)
+                obs, r, terminated, truncated, info = self._llc_step(self.llc_policy(self.llc.observation()))
+                total += r
+                if terminated or truncated:
+                    break
+        else:
+            llc_action = action if self.learner == "llc" else self.llc_policy(self.llc.observation())
+            obs, total, terminated, truncated, info = self._llc_step(llc_action)
+            if not (terminated or truncated):
+                if self.llc.t % self.cfg.decimation == 0:
+                    self.z = self._hlc_latent(obs)
+                self._prepare(self.z)
         if terminated or truncated:
             info["hlc_episode"] = self.episode_summary(info["llc_episode"])
-        return obs, total, terminated, truncated, info
+        return self.llc.observation(), total, terminated, truncated, info
 
     # ---- metrics ----------------------------------------------------------------------
     def _record_errors(self) -> None:

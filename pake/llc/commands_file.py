@@ -41,7 +41,9 @@ def load_commands(path: Path, sampler: CommandSampler) -> list[Commands]:
             raise PakeError(f"--commands {path}: row {i} lacks column(s) {missing}")
         try:
             v = {c: float(row[c]) for c in REQUIRED}
-            arm = np.array([float(row.get(n) or spec.nominal_arm[k]) for k, n in enumerate(arm_names)])
+            arm = np.array(
+                [float(spec.nominal_arm[k] if row.get(n) in (None, "") else row[n]) for k, n in enumerate(arm_names)]
+            )
         except (TypeError, ValueError) as exc:
             raise PakeError(f"--commands {path}: row {i} has a non-numeric value ({exc})") from None
         for c in REQUIRED:

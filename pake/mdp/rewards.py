@@ -166,4 +166,5 @@ class Reward:
             else:
                 r_neg -= v
                 parts[name] = -v
-        return r_pos * math.exp(NEG_GAIN * r_neg), parts
+        # r_pos ≥ 0 keeps the product monotone in the penalties (airtime can be negative).
+        return max(r_pos, 0.0) * math.exp(NEG_GAIN * r_neg), parts

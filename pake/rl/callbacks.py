@@ -6,6 +6,7 @@ import csv
 import json
 import math
 import os
+import shutil
 import time
 from collections import deque
 from collections.abc import Callable
@@ -20,26 +21,45 @@ CURVE_FILE = "learning_curve.csv"
 
 
 def save_checkpoint(model, root: Path, wall_s: float) -> None:
-    """Policy, optimiser and normaliser, then the state file last, so a checkpoint whose state
-    file exists is complete (a crash mid-save leaves the previous one usable)."""
-    ck = root / CHECKPOINT_DIR
-    ck.mkdir(exist_ok=True)
-    model.save(ck / "model.tmp.zip")
-    os.replace(ck / "model.tmp.zip", ck / "model.zip")
+    """Policy + optimiser, normaliser and step counter, written as one directory and swapped in
+    with a rename, so the checkpoint on disk is always a consistent set."""
+    ck, tmp, old = root / CHECKPOINT_DIR, root / f"{CHECKPOINT_DIR}.tmp", root / f"{CHECKPOINT_DIR}.old"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    model.save(tmp / "model.zip")
     env = model.get_vec_normalize_env()
     if env is not None:
-        env.save(str(ck / "vecnormalize.tmp.pkl"))
-        os.replace(ck / "vecnormalize.tmp.pkl", ck / "vecnormalize.pkl")
-    state = {"num_timesteps": int(model.num_timesteps), "wall_s": wall_s}
-    (ck / "state.tmp.json").write_text(json.dumps(state))
-    os.replace(ck / "state.tmp.json", ck / "state.json")
+        env.save(str(tmp / "vecnormalize.pkl"))
+    (tmp / "state.json").write_text(json.dumps({"num_timesteps": int(model.num_timesteps), "wall_s": wall_s}))
+    shutil.rmtree(old, ignore_errors=True)
+    if ck.exists():
+        os.rename(ck, old)
+    os.rename(tmp, ck)
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def load_checkpoint_state(root: Path) -> dict | None:
-    try:
-        return json.loads((root / CHECKPOINT_DIR / "state.json").read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
-        return None
+    """The step counter of the last complete checkpoint (an interrupted swap leaves ``.old``)."""
+    for name in (CHECKPOINT_DIR, f"{CHECKPOINT_DIR}.old"):
+        try:
+            state = json.loads((root / name / "state.json").read_text())
+        except (FileNotFoundError, json.JSONDecodeError):
+            continue
+        if name != CHECKPOINT_DIR:
+            os.rename(root / name, root / CHECKPOINT_DIR)
+        return state
+    return None
+
+
+def truncate_curve(path: Path, max_steps: int) -> None:
+    """Drop learning-curve rows logged after the checkpoint a run resumes from."""
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    kept = rows[:1] + [r for r in rows[1:] if r and int(r[0]) <= max_steps]
+    with open(path, "w", newline="") as f:
+        csv.writer(f).writerows(kept)
 
 
 class TrainingCallback(BaseCallback):
@@ -69,6 +89,8 @@ class TrainingCallback(BaseCallback):
         self.curve = curve
         self.iteration_steps0 = 0
         self.last_summary: dict = {}
+        self.last_desc = ""
+        self.start_iteration = 0
 
     @property
     def wall_s(self) -> float:
@@ -80,8 +102,14 @@ class TrainingCallback(BaseCallback):
 
     def _on_training_start(self) -> None:
         self.t_iter, self.steps_iter = time.perf_counter(), self.num_timesteps
+        self.start_iteration = self.iteration
 
     def _on_rollout_start(self) -> None:
+        # The previous rollout has been trained on: a checkpoint now is a consistent state.
+        if self.iteration > self.start_iteration and self.iteration % self.checkpoint_every == 0:
+            save_checkpoint(self.model, self.root, self.wall_s)
+            if self.log is not None and self.last_summary:
+                self.log(f"step {self.num_timesteps:,}: {self.last_desc}", echo=False)
         self.training_env.env_method("set_curriculum", self.curriculum(self.iteration))
 
     def _on_step(self) -> bool:
@@ -113,7 +141,7 @@ class TrainingCallback(BaseCallback):
         rate = (self.num_timesteps - self.steps_iter) / max(now - self.t_iter, 1e-9)
         self.t_iter, self.steps_iter = now, self.num_timesteps
         s = self.summary()
-        lam = self.curriculum(self.iteration)
+        lam = self.curriculum(self.iteration - 1)  # the factor this rollout was collected with
         for k, v in s.items():
             self.logger.record(f"{'terms' if k.startswith('term_') else 'episode'}/{k}", v)
         self.logger.record("train/curriculum", lam)
@@ -125,10 +153,7 @@ class TrainingCallback(BaseCallback):
         if s:
             desc += f"  r {s['reward']:.1f}  v_err {s['err_vel_xy']:.2f}  h_err {s['err_height']:.3f}  fall {s['fall_rate']:.0%}"
         self.progress.update(self.task, completed=self.num_timesteps, rate=desc)
-        if self.iteration % self.checkpoint_every == 0:
-            save_checkpoint(self.model, self.root, self.wall_s)
-            if self.log is not None:
-                self.log(f"step {self.num_timesteps:,}: {desc}", echo=False)
+        self.last_desc = desc
 
     def _append_curve(self, row: dict) -> None:
         path = self.root / self.curve

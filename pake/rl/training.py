@@ -92,6 +92,7 @@ def train(
     total: int | None = None,
     log: Callable[..., None] | None = None,
     curve: str = CURVE_FILE,
+    seed: int | None = None,
 ) -> TrainingCallback:
     """``model.learn`` for ``steps`` more env steps with the per-iteration callback; a progress
     task of ``total`` steps (default: the model's step count + ``steps``)."""
@@ -100,8 +101,21 @@ def train(
     done = 0 if reset_num_timesteps else int(model.num_timesteps)
     task = progress.add_task(label, total=total or done + steps, completed=done, rate="")
     cb = TrainingCallback(
-        root, schedule, batch, ppo.checkpoint_every, progress, task, wall_s0=wall_s0, episode_key=episode_key, log=log, curve=curve
+        root,
+        schedule,
+        batch,
+        ppo.checkpoint_every,
+        progress,
+        task,
+        wall_s0=wall_s0,
+        episode_key=episode_key,
+        log=log,
+        curve=curve,
     )
+    if seed is not None:
+        # PPO(seed=…) and PPO.load re-seed the env with the saved seed; a resumed run or a new
+        # training phase must draw fresh episodes, so the caller passes a seed of its own.
+        model.set_random_seed(seed)
     if steps > 0:
         model.learn(steps, callback=cb, reset_num_timesteps=reset_num_timesteps, tb_log_name=label)
     return cb

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import sys
+import traceback
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -21,19 +22,29 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 EnvFn = Callable[[int], gym.Env]
 
 
-def _shared(shape: tuple[int, ...], dtype) -> np.ndarray:
+def _shared(shape: tuple[int, ...], dtype) -> tuple:
+    """A shared-memory block and how to view it; the views are built in each process, because a
+    pickled NumPy view (spawn start method) would be a private copy."""
     dtype = np.dtype(dtype)
-    raw = mp.RawArray("b", int(np.prod(shape)) * dtype.itemsize)
-    return np.frombuffer(raw, dtype=dtype).reshape(shape)
+    return mp.RawArray("b", int(np.prod(shape)) * dtype.itemsize), shape, dtype.str
+
+
+def _view(block: tuple) -> np.ndarray:
+    raw, shape, dtype = block
+    return np.frombuffer(raw, dtype=np.dtype(dtype)).reshape(shape)
+
+
+def _views(blocks: dict) -> dict:
+    return {k: _views(v) if isinstance(v, dict) else _view(v) for k, v in blocks.items()}
 
 
 class _Group:
     """The envs of one worker and the loop that serves the main process."""
 
-    def __init__(self, env_fn: EnvFn, indices: list[int], buffers: dict):
+    def __init__(self, env_fn: EnvFn, indices: list[int], blocks: dict):
         self.indices = indices
         self.envs = [Monitor(env_fn(i)) for i in indices]
-        self.b = buffers
+        self.b = _views(blocks)
 
     def _write(self, i: int, obs: dict) -> None:
         for k, v in obs.items():
@@ -90,22 +101,34 @@ class _Group:
         raise ValueError(f"unknown vec env command {cmd!r}")
 
     def serve(self, remote) -> None:
+        """Reply ("ok", value) to each command; on an exception reply ("error", traceback) and stop."""
         try:
             while True:
                 cmd, data = remote.recv()
-                remote.send(self.handle(cmd, data))
+                try:
+                    reply = ("ok", self.handle(cmd, data))
+                except Exception:  # noqa: BLE001 — reported to the main process, which raises it
+                    remote.send(("error", traceback.format_exc()))
+                    return
+                remote.send(reply)
                 if cmd == "close":
                     return
-        except (EOFError, KeyboardInterrupt):
+        except (EOFError, KeyboardInterrupt, BrokenPipeError):
             return
 
 
-def _worker(remote, parent_remote, env_fn: EnvFn, indices: list[int], buffers: dict) -> None:
+def _worker(remote, parent_remote, env_fn: EnvFn, indices: list[int], blocks: dict) -> None:
     parent_remote.close()
     import torch
 
     torch.set_num_threads(1)
-    _Group(env_fn, indices, buffers).serve(remote)
+    try:
+        group = _Group(env_fn, indices, blocks)
+    except Exception:  # noqa: BLE001
+        remote.send(("error", traceback.format_exc()))
+        return
+    remote.send(("ok", None))
+    group.serve(remote)
 
 
 class BatchedSubprocVecEnv(VecEnv):
@@ -117,39 +140,55 @@ class BatchedSubprocVecEnv(VecEnv):
         probe.close()
         self.num_envs = n_envs
         self.keys = list(obs_space.spaces)
-        self.buffers = {
+        self.blocks = {
             "obs": {k: _shared((n_envs, *obs_space[k].shape), np.float32) for k in self.keys},
             "actions": _shared((n_envs, *act_space.shape), np.float32),
             "rewards": _shared((n_envs,), np.float32),
             "dones": _shared((n_envs,), np.bool_),
         }
+        self.buffers = _views(self.blocks)
         groups = [list(g) for g in np.array_split(np.arange(n_envs), max(n_workers, 1)) if len(g)]
         self.local: _Group | None = None
         self.remotes, self.procs = [], []
+        self.closed = False
         if n_workers == 0:
-            self.local = _Group(env_fn, groups[0], self.buffers)
+            self.local = _Group(env_fn, groups[0], self.blocks)
         else:
             ctx = mp.get_context("fork" if sys.platform == "linux" else "spawn")
             for g in groups:
                 remote, work_remote = ctx.Pipe()
                 proc = ctx.Process(
-                    target=_worker, args=(work_remote, remote, env_fn, [int(i) for i in g], self.buffers), daemon=True
+                    target=_worker, args=(work_remote, remote, env_fn, [int(i) for i in g], self.blocks), daemon=True
                 )
                 proc.start()
                 work_remote.close()
                 self.remotes.append(remote)
                 self.procs.append(proc)
+            try:
+                for r in self.remotes:
+                    self._reply(r)  # each worker reports that its envs were built
+            except Exception:
+                self.close()
+                raise
         self.groups = groups
-        self.closed = False
         super().__init__(n_envs, obs_space, act_space)  # after the workers: it queries their render_mode
 
     # ---- VecEnv API --------------------------------------------------------------------
+    def _reply(self, remote) -> Any:
+        try:
+            status, value = remote.recv()
+        except EOFError:
+            raise RuntimeError("a vector-env worker died without a reply") from None
+        if status == "error":
+            raise RuntimeError(f"a vector-env worker failed:\n{value}")
+        return value
+
     def _broadcast(self, cmd: str, data: Any = None) -> list:
         if self.local is not None:
             return [self.local.handle(cmd, data)]
         for r in self.remotes:
             r.send((cmd, data))
-        return [r.recv() for r in self.remotes]
+        return [self._reply(r) for r in self.remotes]
 
     def _obs(self) -> dict[str, np.ndarray]:
         return {k: v.copy() for k, v in self.buffers["obs"].items()}
@@ -171,17 +210,33 @@ class BatchedSubprocVecEnv(VecEnv):
         if self.local is not None:
             infos = self.local.step()
         else:
-            infos = [i for r in self.remotes for i in r.recv()]
+            infos = [i for r in self.remotes for i in self._reply(r)]
         b = self.buffers
         return self._obs(), b["rewards"].copy(), b["dones"].copy(), infos
 
     def close(self) -> None:
+        """Close every env; workers that are dead or do not answer are terminated."""
         if self.closed:
             return
-        self._broadcast("close")
+        self.closed = True
+        if self.local is not None:
+            self.local.handle("close", None)
+            return
+        for r in self.remotes:
+            try:
+                r.send(("close", None))
+            except (OSError, EOFError):
+                pass
+        for r in self.remotes:
+            try:
+                if r.poll(10):
+                    r.recv()
+            except (OSError, EOFError):
+                pass
         for p in self.procs:
             p.join(timeout=5)
-        self.closed = True
+            if p.is_alive():
+                p.terminate()
 
     def _idx(self, indices: VecEnvIndices) -> set[int]:
         if indices is None:
