@@ -173,3 +173,21 @@ def play(
         raise PakeError("play: pass --gui (a window is needed); for a headless video use `pake render`")
     store = ArtifactStore(o.artifacts_root(artifacts_dir))
     play_llc(llc, store, robot, seed or 0, _command(vx, vy, wz, h, roll, pitch))
+
+
+@app.command("learning-curve")
+def learning_curve(
+    run: Annotated[str, typer.Argument(help="llc/hlc artifact id, or a run directory (a partial one too).")],
+    artifacts_dir: o.ArtifactsDir = None,
+    out_dir: Annotated[Optional[Path], typer.Option("--out", help="Folder for the PNGs [default: the run's].")] = None,
+) -> None:
+    """Plot reward, tracking errors, fall rate and λ_c against env steps from a run's learning curve."""
+    from pake.artifacts import ArtifactStore
+    from pake.rl.curves import plot_run
+
+    path = Path(run)
+    if not path.is_dir():
+        path = ArtifactStore(o.artifacts_root(artifacts_dir)).resolve(run)
+        out_dir = out_dir or ArtifactStore(o.artifacts_root(artifacts_dir)).root / "reports" / path.name
+    for f in plot_run(path, out_dir):
+        out.print(f"wrote {f}", soft_wrap=True)

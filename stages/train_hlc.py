@@ -24,6 +24,7 @@ from pake.errors import PakeError
 from pake.hlc.env import HLCEnvConfig, SystemEnv
 from pake.llc.env import LLCEnvConfig
 from pake.rl.callbacks import CHECKPOINT_DIR
+from pake.rl.curves import plot_run
 from pake.rl.frozen import NORMALIZER_FILE, POLICY_FILE, FrozenPolicy
 from pake.rl.ppo_config import PPOConfig
 from pake.rl.training import build_model, load_model, make_vec_env, train
@@ -198,6 +199,8 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
                 state["wall_s"] = wall
                 (root / STATE_FILE).write_text(json.dumps(state))
     shutil.rmtree(root / CHECKPOINT_DIR, ignore_errors=True)  # the saved policies supersede it
+    if list(root.glob("learning_curve*.csv")):
+        plot_run(root)
     metrics = {
         # HLC steps are ``decimation`` LLC steps each; counted here in LLC (simulation) steps.
         "env_steps": cfg.phases * (cfg.hlc_steps * cfg.env.decimation + cfg.llc_steps),

@@ -19,6 +19,7 @@ from pake.artifacts import Artifact
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
 from pake.rl.callbacks import CHECKPOINT_DIR, CURVE_FILE, load_checkpoint_state, save_checkpoint, truncate_curve
+from pake.rl.curves import plot_run
 from pake.rl.frozen import NORMALIZER_FILE, POLICY_FILE
 from pake.rl.ppo_config import PPOConfig
 from pake.rl.training import build_model, load_model, make_vec_env, train
@@ -137,6 +138,8 @@ def run(opts: StageOptions, resume: bool = False) -> Artifact:
     metrics = {"env_steps": int(model.num_timesteps), "wall_s": round(cb.wall_s, 1), **summary}
     (root / "train_summary.json").write_text(json.dumps(metrics, indent=2))
     shutil.rmtree(ck, ignore_errors=True)  # the final policy supersedes it
+    if (root / CURVE_FILE).exists():
+        plot_run(root)
     art = stage.commit(metrics)
     rows = {"artifact": str(art.path), "env steps": metrics["env_steps"], "wall time [s]": metrics["wall_s"]}
     rows.update({k: v for k, v in summary.items() if not k.startswith("term_")})

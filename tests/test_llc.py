@@ -156,7 +156,7 @@ def test_train_llc_writes_a_complete_artifact(smoke_llc):
     assert (art.path / "policy.zip").is_file() and (art.path / "vecnormalize.pkl").is_file()
     assert art.metrics["env_steps"] == 256
     assert not art.verify()
-    assert (art.path / "learning_curve.csv").is_file()
+    assert (art.path / "learning_curve.csv").is_file() and (art.path / "learning_curve.png").is_file()
     # Up to date: a second run is a no-op returning the same artifact.
     again = train_llc.run(opts(root))
     assert again.id == art.id and again.manifest["created"] == art.manifest["created"]
