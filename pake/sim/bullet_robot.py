@@ -66,8 +66,9 @@ class BulletRobot:
             physicsClientId=self.client_id,
         )
 
-    def gravity_torques(self, names: Sequence[str]) -> np.ndarray:
-        """Joint torques that hold the current configuration against gravity.
+    def gravity_torques(self, names: Sequence[str], q_movable: Sequence[float] | None = None) -> np.ndarray:
+        """Joint torques that hold the current configuration (or ``q_movable``, all movable joints
+        in PyBullet order, to skip reading the joint states again) against gravity.
 
         Inverse dynamics with zero joint velocities and accelerations (and, for a floating
         base, zero base acceleration at the current base pose; PyBullet then wants the full
@@ -75,7 +76,7 @@ class BulletRobot:
         its torques do not depend on how the base is held, only on the base orientation.
         With a fixed base PyBullet ignores the base orientation, so keep it upright there.
         """
-        q, _ = self.joint_states(self.movable)
+        q = list(q_movable) if q_movable is not None else list(self.joint_states(self.movable)[0])
         pos = list(q)
         n_dof = len(q)
         if not self.fixed_base:  # the base pose here is the trunk's inertial frame, as ID expects

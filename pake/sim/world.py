@@ -108,13 +108,9 @@ class SimWorld:
 
     # ---- stepping ---------------------------------------------------------------------
     def gravity_torques(self) -> np.ndarray:
-        """Torques holding the current configuration against gravity (arm feed-forward): inverse
-        dynamics at zero joint velocity and acceleration, from the last physics step's joints."""
-        pos, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=self.cid)
-        n = len(self._q)
-        zeros = [0.0] * (n + 6)
-        tau = p.calculateInverseDynamics(self.body, [*pos, *orn, *self._q], zeros, zeros, physicsClientId=self.cid)
-        return np.asarray(tau[6:])
+        """Torques holding the current configuration against gravity (arm feed-forward), from the
+        last physics step's joint positions."""
+        return self.robot.gravity_torques(self.spec.actuated, self._q)
 
     def step(self, q_target: np.ndarray, tau_ff: np.ndarray | None = None) -> float:
         """One control step: ``substeps`` × (read joints, PD + feed-forward, clip, friction,
