@@ -20,6 +20,25 @@ from pake.robot import load_spec
 from pake.sim.render import overlay
 
 
+def check_video_path(out: Path) -> None:
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise PakeError(f"--out {out}: expected a .gif or .mp4 file")
+
+
+def write_video(frames: list[np.ndarray], out: Path, fps: int) -> Path:
+    """GIF or MP4 by suffix, written aside and renamed (no half-written video on a crash)."""
+    import imageio.v2 as imageio
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.stem + ".tmp" + out.suffix)
+    if out.suffix.lower() == ".gif":
+        imageio.mimsave(tmp, frames, duration=1000.0 / fps, loop=0)
+    else:
+        imageio.mimsave(tmp, frames, fps=fps)
+    tmp.rename(out)
+    return out
+
+
 def _setup(llc_ref: str, store: ArtifactStore, robot: str, gui: bool, command: dict | None, seed: int):
     spec = load_spec(robot)
     art = store.load(llc_ref, "llc", robot_hash=spec.hash)
@@ -39,10 +58,7 @@ def _setup(llc_ref: str, store: ArtifactStore, robot: str, gui: bool, command: d
 def render_llc(
     llc_ref: str, store: ArtifactStore, robot: str, out: Path, seconds: float, fps: int, seed: int, command: dict | None
 ) -> Path:
-    import imageio.v2 as imageio
-
-    if out.suffix.lower() not in (".gif", ".mp4"):
-        raise PakeError(f"--out {out}: expected a .gif or .mp4 file")
+    check_video_path(out)
     env, policy, cmd = _setup(llc_ref, store, robot, False, command, seed)
     obs, _ = env.reset(seed=seed, options={"commands": cmd})
     every = max(1, round(1.0 / (fps * env.cfg.world.control_dt)))
@@ -54,14 +70,7 @@ def render_llc(
         if terminated or truncated:
             break
     env.close()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.stem + ".tmp" + out.suffix)
-    if out.suffix.lower() == ".gif":
-        imageio.mimsave(tmp, frames, duration=1000.0 / fps, loop=0)
-    else:
-        imageio.mimsave(tmp, frames, fps=fps)
-    tmp.rename(out)
-    return out
+    return write_video(frames, out, fps)
 
 
 def play_llc(llc_ref: str, store: ArtifactStore, robot: str, seed: int, command: dict | None) -> None:
@@ -91,13 +100,10 @@ def _target_marker(world) -> int:
 
 def render_hlc(hlc_ref: str, store: ArtifactStore, robot: str, out: Path, seconds: float, fps: int, seed: int) -> Path:
     """The whole system (PAKE) tracking a random Bézier EE trajectory while walking, target drawn."""
-    import imageio.v2 as imageio
-
     from pake.eval.methods import METHODS, MethodInputs
     from pake.hlc.env import HLCEnvConfig
 
-    if out.suffix.lower() not in (".gif", ".mp4"):
-        raise PakeError(f"--out {out}: expected a .gif or .mp4 file")
+    check_video_path(out)
     spec = load_spec(robot)
     hlc = store.load(hlc_ref, "hlc", robot_hash=spec.hash)
     knf = store.load(hlc.manifest["inputs"]["knf"]["id"], "knf", robot_hash=spec.hash)
@@ -123,11 +129,4 @@ def render_hlc(hlc_ref: str, store: ArtifactStore, robot: str, out: Path, second
         if terminated or truncated:
             break
     env.close()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.stem + ".tmp" + out.suffix)
-    if out.suffix.lower() == ".gif":
-        imageio.mimsave(tmp, frames, duration=1000.0 / fps, loop=0)
-    else:
-        imageio.mimsave(tmp, frames, fps=fps)
-    tmp.rename(out)
-    return out
+    return write_video(frames, out, fps)
