@@ -7,8 +7,10 @@ legs. The same env trains either side: ``learner="hlc"`` (the LLC is a frozen po
 ``learner="llc"`` (fine-tuning, with the HLC frozen inside). Without an HLC policy, z = 0 — the
 paper's (−)HLC ablation.
 
-HLC rate: the HLC acts every ``decimation`` LLC steps (default 2: 50 Hz). The Bézier targets are
-smooth at that rate, and it halves the KNF decodes in the control loop.
+HLC rate: the HLC chooses z every ``decimation`` LLC steps (default 2: 50 Hz), while the KNF
+decodes (z, target) at the LLC's 100 Hz so the reference follows the moving target. The latent
+picks one of the redundant solutions, a slowly varying choice; at 50 Hz the HLC's episodes have
+half the decisions, which shortens its credit assignment.
 """
 
 from __future__ import annotations
