@@ -174,8 +174,10 @@ def build_table(records: list[dict], methods, spec) -> dict:
         rows = [r for r in records if r["method"] == m]
         errs = {k: summarize([r[k] for r in rows]) for k in METRICS}
         pts = np.array([[r["x"], r["y"], r["z"]] for r in rows])
-        pos = np.array([r["ee_pos"] for r in rows], float)
-        ori = np.array([r["ee_ori"] for r in rows], float)
+        # An episode that fell does not count as feasible, whatever its pre-fall errors.
+        fell = np.array([r["fell"] for r in rows], bool)
+        pos = np.where(fell, np.inf, np.array([r["ee_pos"] for r in rows], float))
+        ori = np.where(fell, np.inf, np.array([r["ee_ori"] for r in rows], float))
         table[m] = {
             "errors": errs,
             "fall_rate": float(np.mean([r["fell"] for r in rows])),
