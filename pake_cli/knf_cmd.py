@@ -25,14 +25,21 @@ def train_knf(
     force: o.Force = False,
     stamp: o.Stamp = None,
     resume: Annotated[
-        Optional[str],
+        bool,
         typer.Option(
             "--resume",
-            help="Continue from a knf artifact (id or path) or a checkpoint file trained with the same config "
-            "but fewer steps. An interrupted run resumes by itself: rerun the same command.",
+            help="If no interrupted run of this config is waiting (those always resume), continue the finished knf "
+            "artifact of the same config with the most steps (in the store or in pretrained/).",
         ),
+    ] = False,
+    resume_from: Annotated[
+        Optional[str],
+        typer.Option("--resume-from", help="Continue from this knf artifact (id or path) or checkpoint file."),
     ] = None,
     threads: Threads = None,
+    device: Annotated[
+        str, typer.Option("--device", help="Training device, e.g. cuda for the paper profile; not part of the id.")
+    ] = "cpu",
 ) -> None:
     """Train the Kinematic Normalizing Flow on a dataset artifact (paper Sec. III-B.2).
 
@@ -40,7 +47,9 @@ def train_knf(
     """
     from stages import train_knf as stage
 
-    art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), dataset, resume=resume, threads=threads)
+    art = stage.run(
+        o.stage_options(profile, artifacts_dir, seed, set_, force), dataset, resume, resume_from, threads, device
+    )
     o.write_stamp(stamp, art.id)
 
 
@@ -72,6 +81,12 @@ def eval_knf(
         print(json.dumps(result))
         return
     out.print(stage_table(result))
+    st = result["modes"]["z0"]["stability"]
+    out.print(
+        f"z = 0: deterministic {st['deterministic']}, {st['outside_limits_before_clamp_pct']:.2f} % outside limits "
+        f"before clamping, max |Δx| for a pose 1 mm / 0.5° away: median {st['change_for_1mm_0.5deg']['median']:.4f}, "
+        f"p99 {st['change_for_1mm_0.5deg']['p99']:.4f} (normalised units)"
+    )
     for f in result["files"] + [stage.RESULT_FILE]:
         out.print(f"wrote {where / f}", soft_wrap=True)
 
@@ -86,14 +101,14 @@ def stage_table(result: dict):
     for c in cols:
         table.add_column(c, justify="left" if c in ("latent", "variant") else "right")
     for name, entry in result["modes"].items():
-        for variant in [k for k in entry if k not in ("latent", "scale")]:
+        for variant in [k for k, v in entry.items() if isinstance(v, dict) and "pos_mm" in v]:
             e = entry[variant]
             p, r, d = e["pos_mm"], e["rot_deg"], e["diversity"]
             table.add_row(
                 name,
                 variant,
-                f"{p['mean']:.2f} / {p['median']:.2f} / {p['p90']:.2f}",
-                f"{r['mean']:.3f} / {r['median']:.3f} / {r['p90']:.3f}",
+                " / ".join(f"{p[k]:.3g}" for k in ("mean", "median", "p90")),
+                " / ".join(f"{r[k]:.3g}" for k in ("mean", "median", "p90")),
                 f"{e['outside_limits_pct']:.2f}",
                 f"{d['torso']:.3f} / {d['arm']:.3f}",
                 f"{e['ms_per_1000']:.1f}",

@@ -82,6 +82,27 @@ def _errors(knf: Knf, q: torch.Tensor, poses: torch.Tensor) -> tuple[torch.Tenso
     return pos * 1e3, rot * DEG
 
 
+def z0_stability(knf: Knf, poses: torch.Tensor, gen: torch.Generator) -> dict:
+    """How z = 0 (the (−)HLC ablation) behaves: the same pose decodes to the same reference, and
+    a nearby pose (1 mm, 0.5° away) to a nearby one. Change in normalised units (max |Δx|)."""
+    z = torch.zeros((len(poses), knf.latent_dim))
+    p = poses.float()
+    a, b = knf.decode(z, p), knf.decode(z, p)
+    axis = torch.nn.functional.normalize(torch.randn((len(p), 3), generator=gen), dim=-1)
+    half = 0.5 * torch.deg2rad(torch.tensor(0.5))
+    dq = torch.cat((torch.cos(half).expand(len(p), 1), torch.sin(half) * axis), dim=-1)
+    w1, v1, w2, v2 = p[:, 3:4], p[:, 4:], dq[:, :1], dq[:, 1:]
+    quat = torch.cat((w1 * w2 - (v1 * v2).sum(-1, keepdim=True), w1 * v2 + w2 * v1 + torch.cross(v1, v2, dim=-1)), -1)
+    shift = 1e-3 * torch.nn.functional.normalize(torch.randn((len(p), 3), generator=gen), dim=-1)
+    near = knf.decode(z, torch.cat((p[:, :3] + shift, quat), dim=-1))
+    delta = (knf.norm.x_from_q(near) - knf.norm.x_from_q(a)).abs().amax(dim=-1)
+    return {
+        "deterministic": bool(torch.equal(a, b)),
+        "outside_limits_before_clamp_pct": 100 * M.outside_limits(knf.decode(z, p, clamp=False), knf.low, knf.high),
+        "change_for_1mm_0.5deg": M.stats(delta),
+    }
+
+
 def evaluate(knf: Knf, cfg: EvalKnfConfig, out_dir: Path, name: str) -> dict:
     """Run the protocol on ``knf``; writes the JSON and PNGs into ``out_dir``; returns the result."""
     torch.set_num_threads(cfg.threads)
@@ -113,7 +134,7 @@ def evaluate(knf: Knf, cfg: EvalKnfConfig, out_dir: Path, name: str) -> dict:
         z = draw_latent(mode, (len(rep), knf.latent_dim), scale, gen)
         raw = knf.decode(z, rep.float(), clamp=False)
         clamped = raw.clamp(low, high)
-        refined = knf.refine(clamped.double(), rep, cfg.refine, cfg.damping).float() if cfg.refine else clamped
+        refined = knf.refine(clamped, rep.float(), cfg.refine, cfg.damping) if cfg.refine else clamped  # as decode()
         z_t = z[:n_t]
         entry = {"latent": mode, "scale": scale}
         for variant, q in (("plain", clamped), (f"refine{cfg.refine}", refined)):
@@ -125,13 +146,16 @@ def evaluate(knf: Knf, cfg: EvalKnfConfig, out_dir: Path, name: str) -> dict:
                 "rot_deg": M.stats(rot),
                 "outside_limits_pct": 100 * M.outside_limits(raw if k == 0 else q, low, high),
                 "diversity": M.diversity(qn, blocks),
-                "ms_per_1000": _time_per_1000(lambda k=k: knf.decode(z_t, t_poses, refine=k), n_t, cfg.timing_repeats),
+                "ms_per_1000": _time_per_1000(
+                    lambda k=k, z_t=z_t: knf.decode(z_t, t_poses, refine=k), n_t, cfg.timing_repeats
+                ),
             }
             hist.setdefault(mode_name, {})["pos_mm" + ("_refined" if k else "")] = pos.numpy()
             hist[mode_name]["rot_deg" + ("_refined" if k else "")] = rot.numpy()
         entry["plain"]["outside_limits_note"] = "before clamping"
         result["modes"][mode_name] = entry
 
+    result["modes"]["z0"]["stability"] = z0_stability(knf, poses, gen)
     files = [plots.error_histograms(hist, out_dir / "errors.png")]
     one = poses[:1].repeat(cfg.plot_samples, 1)
     z = draw_latent("tanh", (cfg.plot_samples, knf.latent_dim), 0.7, gen)

@@ -9,6 +9,7 @@ Rerunning an interrupted command resumes from the partial artifact's checkpoint.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -26,6 +27,7 @@ from pake.knf.decode import MODEL_FILE, Knf
 from pake.knf.flow import KnfFlow
 from pake.knf.normalize import COND_DIM, Normalizer
 from pake.robot import DEFAULT_SPEC
+from pake.robot.spec import REPO_ROOT
 from stages.common import StageOptions, StageRun, resolve_config, summary_table
 
 KIND = "knf"
@@ -141,29 +143,79 @@ def build_flow(cfg: KnfConfig, ref_dim: int) -> KnfFlow:
     return KnfFlow(f.width, COND_DIM + 1, f.n_layers, f.hidden, f.n_hidden, f.clamp, perm_seed=cfg.seed)
 
 
+def _compatible(state: dict, cfg_dict: dict) -> list[str]:
+    """Config keys (other than the resumable ones) in which a checkpoint differs from this run."""
+    other = state.get("config") if isinstance(state, dict) else None
+    if not isinstance(other, dict):
+        return ["<not a train-knf checkpoint>"]
+    return sorted(k for k in set(cfg_dict) | set(other) if cfg_dict.get(k) != other.get(k) and k not in RESUMABLE_DIFF)
+
+
 def _resume_source(ref: str, store: ArtifactStore, cfg_dict: dict, spec) -> dict:
-    """Weights (and optimiser state, when it is a checkpoint) to continue from, after checking
-    that only the resumable keys of the config differ."""
+    """Weights (and optimiser state, when it is a checkpoint) of ``ref`` to continue from, after
+    checking that only the resumable keys of the config differ."""
     path = Path(ref)
     if path.is_file():
-        state = T.load_checkpoint(path)
-        where = str(path)
+        state, where = T.load_checkpoint(path), str(path)
     else:
         art = store.load(ref, KIND, robot_hash=spec.hash)
         state, where = T.load_checkpoint(art.path / MODEL_FILE), f"knf {art.id}"
-    other = state.get("config")
-    if not isinstance(other, dict) or "state_dict" not in state:
-        raise PakeError(f"--resume {ref}: {where} is not a train-knf checkpoint or knf model")
-    diff = sorted(k for k in set(cfg_dict) | set(other) if cfg_dict.get(k) != other.get(k) and k not in RESUMABLE_DIFF)
+    if not isinstance(state, dict) or "state_dict" not in state:
+        raise PakeError(f"--resume-from {ref}: {where} is not a train-knf checkpoint or knf model")
+    diff = _compatible(state, cfg_dict)
     if diff:
-        raise PakeError(f"--resume {ref}: {where} was trained with a different config ({', '.join(diff)})")
+        raise PakeError(f"--resume-from {ref}: {where} was trained with a different config ({', '.join(diff)})")
     if state.get("step", 0) > cfg_dict["steps"]:
-        raise PakeError(f"--resume {ref}: {where} is at step {state['step']}, beyond steps={cfg_dict['steps']}")
+        raise PakeError(f"--resume-from {ref}: {where} is at step {state['step']}, beyond steps={cfg_dict['steps']}")
     return state
 
 
-def run(opts: StageOptions, dataset: str, resume: str | None = None, threads: int | None = None) -> Artifact:
-    """Train (or resume, or find up to date) the KNF on ``dataset``; returns the knf artifact."""
+def pretrained_dirs(store: ArtifactStore) -> list[Path]:
+    """Where shipped KNFs live: ``<artifacts>/pretrained`` and the repository's ``artifacts/pretrained``."""
+    dirs = [store.root / "pretrained", REPO_ROOT / "artifacts" / "pretrained"]
+    return list(dict.fromkeys(d.resolve() for d in dirs if d.is_dir()))
+
+
+def find_pretrained(store: ArtifactStore, art_id: str) -> Artifact | None:
+    """A shipped knf artifact with exactly this id (so ``make all`` does not retrain it)."""
+    for d in pretrained_dirs(store):
+        if (d / art_id / "manifest.json").is_file():
+            return ArtifactStore(d.parent).load(str(d / art_id), KIND, deep=False)
+    return None
+
+
+def find_resumable(store: ArtifactStore, cfg_dict: dict, robot_hash: str) -> Artifact | None:
+    """The finished knf artifact with the most steps that this run can continue (``--resume``)."""
+    best: tuple[int, Artifact] | None = None
+    for d in [store.root / KIND, *pretrained_dirs(store)]:
+        for m in sorted(d.glob("*/manifest.json")) if d.is_dir() else []:
+            try:
+                art = ArtifactStore(d.parent).load(str(m.parent), KIND, robot_hash=robot_hash, deep=False)
+            except PakeError:
+                continue
+            steps = art.metrics.get("steps", 0)
+            if not _compatible({"config": art.config}, cfg_dict) and steps <= cfg_dict["steps"]:
+                if best is None or steps > best[0]:
+                    best = (steps, art)
+    return best[1] if best else None
+
+
+def run(
+    opts: StageOptions,
+    dataset: str,
+    resume: bool = False,
+    resume_from: str | None = None,
+    threads: int | None = None,
+    device: str = "cpu",
+) -> Artifact:
+    """Train (or resume, or find up to date) the KNF on ``dataset``; returns the knf artifact.
+
+    An interrupted run always continues from its partial directory's checkpoint (exactly).
+    ``resume`` otherwise continues the finished artifact of this config with the most steps (in
+    the store or shipped in ``pretrained/``); ``resume_from`` names the artifact or checkpoint.
+    ``device`` trains elsewhere than on the CPU (e.g. "cuda" for the paper profile); validation
+    and the saved model stay on the CPU. Neither device nor threads is part of the id.
+    """
     cfg: KnfConfig = resolve_config(KnfConfig, PROFILES, opts)
     store = ArtifactStore(opts.artifacts_dir)
     from pake.robot import load_spec
@@ -175,14 +227,20 @@ def run(opts: StageOptions, dataset: str, resume: str | None = None, threads: in
     if cfg.holdout_rows >= len(data):
         raise PakeError(f"holdout_rows={cfg.holdout_rows}: dataset {data_art.id} has only {len(data)} pairs")
     stage = StageRun(KIND, cfg, opts, inputs={"dataset": data_art})
-    if (done := stage.existing()) is not None:
+    done = stage.existing() or (None if opts.force else find_pretrained(store, stage.id))
+    if done is not None:
         stage.console.print(f"[green]knf {stage.id} is up to date[/] ({done.path}); --force retrains it")
         return done
 
     threads = threads or min(2, os.cpu_count() or 1)
     torch.set_num_threads(threads)
     normalizer = Normalizer.from_dataset(spec, data_art.metrics["stats"]["pose"])
-    flow = build_flow(cfg, spec.ref_dim)
+    try:
+        dev = torch.device(device)
+        torch.empty(0, device=dev)
+    except (RuntimeError, AssertionError) as exc:
+        raise PakeError(f"--device {device!r}: not available ({str(exc).splitlines()[0]})") from None
+    flow = build_flow(cfg, spec.ref_dim).to(dev)
     opt = torch.optim.AdamW(flow.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     stream = T.ShardStream(data, normalizer, cfg.batch, cfg.seed, cfg.holdout_rows)
     q_val, pose_val = T.holdout(data, cfg.holdout_rows)
@@ -194,9 +252,15 @@ def run(opts: StageOptions, dataset: str, resume: str | None = None, threads: in
     if ckpt_path.exists():
         source = T.load_checkpoint(ckpt_path)
         stage.log(f"resuming from {CHECKPOINT} at step {source['step']}")
-    elif resume is not None:
-        source = _resume_source(resume, store, stage.config_dict, spec)
-        stage.log(f"resuming from {resume} at step {source.get('step', 0)}")
+    elif resume_from is not None or resume:
+        ref = resume_from
+        if ref is None and (found := find_resumable(store, stage.config_dict, spec.hash)) is not None:
+            ref = str(found.path)
+        if ref is None:
+            stage.log("--resume: no checkpoint or shorter knf artifact of this config; starting from scratch")
+        else:
+            source = _resume_source(ref, store, stage.config_dict, spec)
+            stage.log(f"resuming from {ref} at step {source.get('step', 0)}")
     if source is not None:
         flow.load_state_dict(source["state_dict"])
         if "optimizer" in source:
@@ -209,11 +273,16 @@ def run(opts: StageOptions, dataset: str, resume: str | None = None, threads: in
     from torch.utils.tensorboard import SummaryWriter
 
     writer = SummaryWriter(str(builder.dir / "tb"), purge_step=step if step else None)
-    knf = Knf(flow, normalizer, spec)
+
+    def cpu_knf() -> Knf:
+        """The model as the HLC gets it: on the CPU (a copy when training elsewhere)."""
+        return Knf(flow if dev.type == "cpu" else copy.deepcopy(flow).cpu(), normalizer, spec)
+
     n_params = sum(p.numel() for p in flow.parameters())
     stage.log(
         f"training {n_params / 1e6:.2f} M parameters on {stream.n_train:,} pairs "
-        f"({stream.per_epoch:,} batches of {cfg.batch} per epoch), {threads} thread(s), steps {step:,} → {cfg.steps:,}"
+        f"({stream.per_epoch:,} batches of {cfg.batch} per epoch) on {dev}, {threads} thread(s), "
+        f"steps {step:,} → {cfg.steps:,}"
     )
 
     def checkpoint() -> None:
@@ -224,7 +293,7 @@ def run(opts: StageOptions, dataset: str, resume: str | None = None, threads: in
         )  # fmt: skip
 
     def validation() -> dict:
-        val = T.validate(knf, q_val, pose_val, cfg.val_poses, cfg.val_samples, cfg.seed)
+        val = T.validate(cpu_knf(), q_val, pose_val, cfg.val_poses, cfg.val_samples, cfg.seed)
         for k, v in val.items():
             writer.add_scalar(f"val/{k}", v, step)
         stage.log(f"step {step}: validation " + ", ".join(f"{k} {v:.4g}" for k, v in val.items()), echo=False)
@@ -241,14 +310,13 @@ def run(opts: StageOptions, dataset: str, resume: str | None = None, threads: in
             x, c = T.softflow_inputs(
                 next(batches), cfg.flow.width, cfg.softflow_sigma, cfg.pad_noise, T.step_generator(cfg.seed, step)
             )
+            x, c = x.to(dev, non_blocking=True), c.to(dev, non_blocking=True)
             for group in opt.param_groups:
                 group["lr"] = T.lr_at(step, cfg.lr, cfg.lr_gamma, cfg.lr_step)
-            loss, grad_norm = T.train_step(flow, opt, x, c, cfg.grad_clip, cfg.bf16)
-            if guard.ok(loss, grad_norm, step):
-                opt.step()
-                losses.append(float(loss))
+            loss, grad_norm = T.guarded_step(flow, opt, guard, x, c, cfg.grad_clip, cfg.bf16, step)
+            if loss is not None:
+                losses.append(loss)
             else:
-                opt.zero_grad(set_to_none=True)
                 stage.log(f"step {step}: non-finite loss/gradient skipped ({guard.skipped} so far)", echo=False)
             step += 1
             train_s += time.perf_counter() - t0
@@ -258,7 +326,7 @@ def run(opts: StageOptions, dataset: str, resume: str | None = None, threads: in
                 nll = sum(losses) / max(len(losses), 1)
                 writer.add_scalar("train/nll", nll, step)
                 writer.add_scalar("train/lr", opt.param_groups[0]["lr"], step)
-                writer.add_scalar("train/grad_norm", float(grad_norm), step)
+                writer.add_scalar("train/grad_norm", grad_norm, step)
                 writer.add_scalar("train/nan_skipped", guard.skipped, step)
                 writer.add_scalar("train/samples_per_s", rate, step)
                 shown = f"nll {nll:.3f}" + (f"  z0 {val['pos_mm_median_z0']:.1f} mm" if val else "")
@@ -268,9 +336,11 @@ def run(opts: StageOptions, dataset: str, resume: str | None = None, threads: in
                 val = validation()
             if step % cfg.ckpt_every == 0 or step == cfg.steps:
                 checkpoint()
+    if not val:  # resumed at its last step (e.g. a snapshot of a longer run): validate what is saved
+        val = validation()
     writer.close()
 
-    torch.save(knf.state(step=step, config=stage.config_dict), builder.dir / MODEL_FILE)
+    torch.save(cpu_knf().state(step=step, config=stage.config_dict), builder.dir / MODEL_FILE)
     ckpt_path.unlink()  # optimiser state: 2× the weights, not needed to use or (approximately) resume the model
     metrics = {
         "steps": step,

@@ -13,7 +13,7 @@ from pake.errors import PakeError
 from pake.kinematics import PartialChain
 from pake.kinematics.rotations import canonical_quat
 from pake.knf import KnfFlow, Normalizer, check_poses, draw_latent
-from pake.knf.refine import pose_jacobian, refine
+from pake.knf.refine import ROT_LENGTH, pose_jacobian, pose_jacobian_autodiff, refine, rotation_error
 from pake.robot import load_spec
 
 
@@ -155,9 +155,11 @@ def test_latent_draws():
 
 
 # ---- refinement ---------------------------------------------------------------------------------
-def test_pose_jacobian_matches_finite_differences(spec, chain):
+def test_pose_jacobian_matches_autodiff_and_finite_differences(spec, chain):
     q = uniform_q(spec, 32)
     p, r, jac = pose_jacobian(chain, q)
+    p_ad, r_ad, jac_ad = pose_jacobian_autodiff(chain, q)  # forward-mode AD through our FK
+    assert torch.allclose(jac, jac_ad, atol=1e-12) and torch.allclose(p, p_ad) and torch.allclose(r, r_ad)
     eps = 1e-6
     for j in range(9):
         dq = torch.zeros_like(q)
@@ -188,6 +190,22 @@ def test_refinement_converges_within_limits_and_keeps_diversity(spec, chain):
     a, b = refine(chain, start[:1].repeat(2, 1) + torch.tensor([[0.0] * 9, [0.02, 0.1, -0.1] + [0.0] * 6],
                   dtype=torch.float64), p_t[:1].repeat(2, 1), r_t[:1].repeat(2, 1, 1), lo, hi, steps=3)  # fmt: skip
     assert (a[:3] - b[:3]).norm() > 0.05
+
+
+def test_refinement_never_makes_a_reference_worse(spec, chain):
+    lo, hi = torch.tensor(spec.ref_low), torch.tensor(spec.ref_high)
+    p_t, r_t = chain.pos_rot(uniform_q(spec, 500, seed=4))
+    start = uniform_q(spec, 500, seed=5)  # unrelated references: errors of tens of cm, far from linear
+    out = refine(chain, start, p_t, r_t, lo, hi, steps=3)
+    before = (chain.pos_rot(start)[0] - p_t).norm(dim=-1)
+    after = (chain.pos_rot(out)[0] - p_t).norm(dim=-1)
+
+    def weighted(q: torch.Tensor) -> torch.Tensor:  # the error refine() minimises
+        p, r = chain.pos_rot(q)
+        return torch.cat((p_t - p, ROT_LENGTH * rotation_error(r, r_t)), dim=-1).norm(dim=-1)
+
+    assert bool((weighted(out) <= weighted(start) + 1e-12).all())
+    assert float(after.median()) < float(before.median())
 
 
 def test_refinement_pins_joints_at_their_limits(spec, chain):

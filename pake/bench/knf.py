@@ -83,7 +83,11 @@ def bench_knf(knf_ref: str | None, artifacts_dir: str, seconds: float, threads: 
         "train_batch": cfg.batch,
         "hidden": cfg.flow.hidden,
         "threads": threads,
-        "model": source,
     }
-    ratios = {"train_bf16_vs_fp32": round(train_bf16 / train_fp32, 2), "decode_b65536_vs_b64": round(decode_bulk / decode64, 2)}
-    return result("knf", metrics, ratios)
+    ratios = {
+        "train_bf16_vs_fp32": round(train_bf16 / train_fp32, 2),
+        "decode_b65536_vs_b64": round(decode_bulk / decode64, 2),
+    }
+    res = result("knf", metrics, ratios)
+    res["model"] = source
+    return res

@@ -26,6 +26,9 @@ Latent = Literal["zero", "gaussian", "tanh", "uniform"]
 # Default latent scales: 0.75 is IKFlow's evaluation scale (reference/knf.md §5); 0.7 is the
 # paper's λ_latent_scale (Sec. III-D.1, Eq. 1).
 DEFAULT_SCALE = {"zero": 0.0, "gaussian": 0.75, "tanh": 0.7, "uniform": 0.7}
+# Rows per flow pass: 4096 × hidden activations stay in cache. On the 2-core machine this took
+# pake bench knf's decode_per_s_b65536 from 11.8 k/s (one pass) to 26.3 k/s.
+DECODE_CHUNK = 4096
 
 
 def draw_latent(mode: Latent, shape: tuple[int, ...], scale: float | None, gen: torch.Generator | None) -> torch.Tensor:
@@ -114,7 +117,10 @@ class Knf:
                 f"decode: expected z (N, {self.latent_dim}) and pose (N, {POSE_DIM}), "
                 f"got {tuple(z.shape)} and {tuple(pose.shape)}"
             )
-        x = self.flow.inverse(z.float(), self.condition(pose))
+        c = self.condition(pose)
+        x = torch.cat(
+            [self.flow.inverse(zc, cc) for zc, cc in zip(z.float().split(DECODE_CHUNK), c.split(DECODE_CHUNK))]
+        )
         q = self.norm.q_from_x(x[:, : self.ref_dim])
         if clamp or refine:
             q = q.clamp(self.low, self.high)

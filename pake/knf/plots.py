@@ -41,7 +41,9 @@ def joint_points(chain: PartialChain, q: torch.Tensor) -> np.ndarray:
     """(N, 9) → (N, J + 2, 3): the base, every arm joint origin and the EE, in H (for drawing)."""
     pts = []
     for k in range(3, len(chain.joints) + 1):  # after the 3 virtual joints: the base origin, then each joint
-        sub = PartialChain(chain.joints[:k], (0.0, 0.0, 0.0), ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), chain.dof)
+        sub = PartialChain(
+            chain.joints[:k], (0.0, 0.0, 0.0), ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), chain.dof
+        )
         pts.append(sub.pos_rot(q)[0])
     pts.append(chain.pos_rot(q)[0])
     return torch.stack(pts, dim=1).numpy()

@@ -132,18 +132,37 @@ class NanGuard:
 def train_step(
     flow: KnfFlow, opt: torch.optim.Optimizer, x: torch.Tensor, c: torch.Tensor, grad_clip: float, bf16: bool
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """One NLL step; returns (loss, grad norm) without stepping when either is non-finite.
+    """Forward and backward of one NLL step with gradient-norm clipping; returns (loss, grad norm).
 
-    The caller decides (NanGuard) — the optimiser step happens in :func:`apply_step`.
+    No optimiser step: :func:`guarded_step` decides whether to take it.
     """
     opt.zero_grad(set_to_none=True)
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+    with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=bf16):
         loss = flow.nll(x, c).mean()
     if not torch.isfinite(loss):
-        return loss.detach(), torch.tensor(float("nan"))
+        return loss.detach(), torch.tensor(float("nan"), device=x.device)
     loss.backward()
     grad_norm = torch.nn.utils.clip_grad_norm_(flow.parameters(), grad_clip)
     return loss.detach(), grad_norm
+
+
+def guarded_step(
+    flow: KnfFlow,
+    opt: torch.optim.Optimizer,
+    guard: NanGuard,
+    x: torch.Tensor,
+    c: torch.Tensor,
+    grad_clip: float,
+    bf16: bool,
+    step: int,
+) -> tuple[float | None, float]:
+    """:func:`train_step`, then the optimiser step only if the guard passes: (loss or None, grad norm)."""
+    loss, grad_norm = train_step(flow, opt, x, c, grad_clip, bf16)
+    if guard.ok(loss, grad_norm, step):
+        opt.step()
+        return float(loss), float(grad_norm)
+    opt.zero_grad(set_to_none=True)
+    return None, float(grad_norm)
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
