@@ -17,6 +17,7 @@ from rich.table import Table
 from pake.artifacts import Artifact, ArtifactBuilder, ArtifactStore, artifact_id
 from pake.config import resolve, to_dict
 from pake.robot import RobotSpec, load_spec
+from pake.robot.spec import REPO_ROOT
 
 LOG_FILE = "log.txt"
 
@@ -100,6 +101,15 @@ class StageRun:
             known_hashes=known_hashes,
         )
         return art
+
+    def shipped_partial(self) -> Path | None:
+        """A partial run of this very id shipped with the repository (``pretrained/<kind>-partial-<id>``),
+        so a long training continues across machines and sessions."""
+        name = f"{self.kind}-partial-{self.id}"
+        for root in (self.store.root / "pretrained", REPO_ROOT / "artifacts" / "pretrained"):
+            if (root / name).is_dir():
+                return root / name
+        return None
 
     @property
     def elapsed(self) -> float:

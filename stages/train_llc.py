@@ -87,6 +87,10 @@ def run(opts: StageOptions, resume: bool = False) -> Artifact:
     builder = stage.begin(fresh=not resume)
     root = builder.dir
     state = load_checkpoint_state(root) if resume else None
+    if resume and state is None and (shipped := stage.shipped_partial()) is not None:
+        shutil.copytree(shipped, root, dirs_exist_ok=True)
+        state = load_checkpoint_state(root)
+        stage.log(f"--resume: continuing the run shipped in {shipped}")
     if resume and state is None:
         stage.log("--resume: no checkpoint in the partial directory; starting from scratch")
     torch.set_num_threads(cfg.ppo.torch_threads)

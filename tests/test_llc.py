@@ -257,3 +257,31 @@ def test_vec_env_reports_a_worker_failure_instead_of_hanging():
 
     with pytest.raises(RuntimeError, match="no robot here"):
         BatchedSubprocVecEnv(_broken_env, 2, 2)
+
+
+def test_resume_picks_up_a_shipped_partial_run(tmp_path, monkeypatch):
+    """A partial run copied to ``pretrained/llc-partial-<id>`` (as the repository ships one)
+    continues on another machine with --resume."""
+    from pake.rl import callbacks
+
+    orig = callbacks.TrainingCallback._on_rollout_end
+    calls = {"n": 0}
+
+    def interrupt_after_two(self):
+        orig(self)
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(callbacks.TrainingCallback, "_on_rollout_end", interrupt_after_two)
+    three = ("ppo.checkpoint_every=1", "ppo.total_timesteps=384")
+    with pytest.raises(KeyboardInterrupt):
+        train_llc.run(opts(tmp_path, *three))
+    monkeypatch.setattr(callbacks.TrainingCallback, "_on_rollout_end", orig)
+    partial = next((tmp_path / "llc").glob(".partial-*"))
+    shipped = tmp_path / "pretrained" / f"llc-partial-{partial.name.removeprefix('.partial-')}"
+    shipped.parent.mkdir()
+    partial.rename(shipped)
+    art = train_llc.run(opts(tmp_path, *three), resume=True)
+    assert art.metrics["env_steps"] == 384
+    assert "continuing the run shipped in" in (art.path / "log.txt").read_text()
