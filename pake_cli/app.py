@@ -15,6 +15,7 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
+    rich_markup_mode=None,  # help texts are plain: units such as [m/s] are not markup
 )
 bench_app = typer.Typer(
     help="Benchmarks: each measures one thing side by side with its baseline.", no_args_is_help=True

@@ -8,6 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from pake.errors import PakeError
+from pake.robot.spec import DEFAULT_SPEC
 from pake_cli import options as o
 from pake_cli.app import app, bench_app, err, out
 
@@ -63,9 +64,7 @@ def eval_llc(
     seed: o.Seed = None,
     workers: Annotated[int, typer.Option("--workers", "-j", help="Worker processes.")] = 2,
     artifacts_dir: o.ArtifactsDir = None,
-    robot: Annotated[
-        str, typer.Option(help="Robot spec the LLC was trained for.")
-    ] = "robot_description/aliengo_z1.toml",
+    robot: Annotated[str, typer.Option(help="Robot spec the LLC was trained for.")] = DEFAULT_SPEC,
     out_dir: Annotated[
         Optional[Path], typer.Option("--out", help="Output folder [default: <artifacts>/reports/eval-llc-<id>].")
     ] = None,
@@ -128,7 +127,7 @@ def render(
     fps: Annotated[int, typer.Option(help="Frames per second of the video.")] = 20,
     seed: o.Seed = None,
     artifacts_dir: o.ArtifactsDir = None,
-    robot: Robot = "robot_description/aliengo_z1.toml",
+    robot: Robot = DEFAULT_SPEC,
     vx: Vx = None,
     vy: Vy = None,
     wz: Wz = None,
@@ -157,7 +156,7 @@ def play(
     gui: Annotated[bool, typer.Option("--gui", help="Open a PyBullet window (required: play is interactive).")] = False,
     seed: o.Seed = None,
     artifacts_dir: o.ArtifactsDir = None,
-    robot: Robot = "robot_description/aliengo_z1.toml",
+    robot: Robot = DEFAULT_SPEC,
     vx: Vx = None,
     vy: Vy = None,
     wz: Wz = None,

@@ -162,7 +162,11 @@ def test_train_llc_writes_a_complete_artifact(smoke_llc):
     assert again.id == art.id and again.manifest["created"] == art.manifest["created"]
 
 
-def test_resume_continues_the_step_counter_and_curriculum(tmp_path, monkeypatch):
+THREE = ("ppo.checkpoint_every=1", "ppo.total_timesteps=384")  # 3 iterations of 128 steps
+
+
+def interrupted_run(tmp_path, monkeypatch):
+    """A smoke training interrupted at the end of its second rollout; returns the partial directory."""
     from pake.rl import callbacks
 
     calls = {"n": 0}
@@ -175,14 +179,17 @@ def test_resume_continues_the_step_counter_and_curriculum(tmp_path, monkeypatch)
             raise KeyboardInterrupt
 
     monkeypatch.setattr(callbacks.TrainingCallback, "_on_rollout_end", interrupt_after_two)
-    three = ("ppo.checkpoint_every=1", "ppo.total_timesteps=384")  # 3 iterations of 128 steps
     with pytest.raises(KeyboardInterrupt):
-        train_llc.run(opts(tmp_path, *three))
+        train_llc.run(opts(tmp_path, *THREE))
     monkeypatch.setattr(callbacks.TrainingCallback, "_on_rollout_end", orig)
-    partial = next((tmp_path / "llc").glob(".partial-*"))
+    return next((tmp_path / "llc").glob(".partial-*"))
+
+
+def test_resume_continues_the_step_counter_and_curriculum(tmp_path, monkeypatch):
+    partial = interrupted_run(tmp_path, monkeypatch)
     state = json.loads((partial / "checkpoint" / "state.json").read_text())
     assert state["num_timesteps"] == 128  # checkpointed after the first update, not mid-iteration
-    art = train_llc.run(opts(tmp_path, *three), resume=True)
+    art = train_llc.run(opts(tmp_path, *THREE), resume=True)
     assert art.metrics["env_steps"] == 384
     rows = (art.path / "learning_curve.csv").read_text().splitlines()
     header = rows[0].split(",")
@@ -262,26 +269,10 @@ def test_vec_env_reports_a_worker_failure_instead_of_hanging():
 def test_resume_picks_up_a_shipped_partial_run(tmp_path, monkeypatch):
     """A partial run copied to ``pretrained/llc-partial-<id>`` (as the repository ships one)
     continues on another machine with --resume."""
-    from pake.rl import callbacks
-
-    orig = callbacks.TrainingCallback._on_rollout_end
-    calls = {"n": 0}
-
-    def interrupt_after_two(self):
-        orig(self)
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(callbacks.TrainingCallback, "_on_rollout_end", interrupt_after_two)
-    three = ("ppo.checkpoint_every=1", "ppo.total_timesteps=384")
-    with pytest.raises(KeyboardInterrupt):
-        train_llc.run(opts(tmp_path, *three))
-    monkeypatch.setattr(callbacks.TrainingCallback, "_on_rollout_end", orig)
-    partial = next((tmp_path / "llc").glob(".partial-*"))
+    partial = interrupted_run(tmp_path, monkeypatch)
     shipped = tmp_path / "pretrained" / f"llc-partial-{partial.name.removeprefix('.partial-')}"
     shipped.parent.mkdir()
     partial.rename(shipped)
-    art = train_llc.run(opts(tmp_path, *three), resume=True)
+    art = train_llc.run(opts(tmp_path, *THREE), resume=True)
     assert art.metrics["env_steps"] == 384
     assert "continuing the run shipped in" in (art.path / "log.txt").read_text()
