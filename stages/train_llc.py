@@ -18,6 +18,7 @@ import torch
 from pake.artifacts import Artifact
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
+from pake.mdp.curriculum import passes_gate
 from pake.rl.callbacks import CHECKPOINT_DIR, CURVE_FILE, load_checkpoint_state, save_checkpoint, truncate_curve
 from pake.rl.curves import plot_run
 from pake.rl.frozen import NORMALIZER_FILE, POLICY_FILE
@@ -34,7 +35,9 @@ class LLCTrainConfig:
     robot: str = DEFAULT_SPEC
     seed: int = 0
     env: LLCEnvConfig = field(default_factory=LLCEnvConfig)
-    ppo: PPOConfig = field(default_factory=PPOConfig)
+    # Initial action std e^-0.5 ≈ 0.6 (× 0.25 rad action scale): e^-1 explored too little to
+    # leave the standing optimum.
+    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(log_std_init=-0.5))
 
     def validate(self) -> None:
         p = self.ppo
@@ -68,6 +71,15 @@ PROFILES = {
         "ppo.batch_size": 8192,
     },
 }
+
+
+def curriculum_gate(env: LLCEnvConfig, summary: dict) -> bool:
+    """The curriculum advances while recent episodes track velocity and stay upright."""
+    scale = env.rewards.velocity_tracking
+    tracking = summary.get("term_velocity_tracking")
+    return passes_gate(
+        env.curriculum, tracking / scale if tracking is not None and scale else None, summary.get("fall_rate")
+    )
 
 
 def make_env(robot: str, env_cfg: LLCEnvConfig, index: int) -> LLCEnv:
@@ -132,14 +144,22 @@ def run(opts: StageOptions, resume: bool = False) -> Artifact:
                 total=p.total_timesteps,
                 log=stage.log,
                 seed=cfg.seed + done_steps,
+                gate=functools.partial(curriculum_gate, cfg.env),
+                level0=state.get("curriculum_level") if state else 0,
             )
-        save_checkpoint(model, root, cb.wall_s)
+        save_checkpoint(model, root, cb.wall_s, cb.level)
         model.save(root / POLICY_FILE)
         venv.save(str(root / NORMALIZER_FILE))
     finally:
         venv.close()
     summary = cb.summary()
-    metrics = {"env_steps": int(model.num_timesteps), "wall_s": round(cb.wall_s, 1), **summary}
+    metrics = {
+        "env_steps": int(model.num_timesteps),
+        "wall_s": round(cb.wall_s, 1),
+        "curriculum": cb.curriculum(cb.level),
+        "curriculum_level": cb.level,
+        **summary,
+    }
     (root / "train_summary.json").write_text(json.dumps(metrics, indent=2))
     shutil.rmtree(ck, ignore_errors=True)  # the final policy supersedes it
     if (root / CURVE_FILE).exists():

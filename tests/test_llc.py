@@ -162,7 +162,14 @@ def test_train_llc_writes_a_complete_artifact(smoke_llc):
     assert again.id == art.id and again.manifest["created"] == art.manifest["created"]
 
 
-THREE = ("ppo.checkpoint_every=1", "ppo.total_timesteps=384")  # 3 iterations of 128 steps
+# 3 iterations of 128 steps, with a curriculum gate every iteration passes (the smoke policy
+# does not track), so the curriculum advances once per iteration.
+THREE = (
+    "ppo.checkpoint_every=1",
+    "ppo.total_timesteps=384",
+    "env.curriculum.gate_tracking=0.0",
+    "env.curriculum.gate_fall_rate=1.0",
+)
 
 
 def interrupted_run(tmp_path, monkeypatch):
@@ -189,7 +196,9 @@ def test_resume_continues_the_step_counter_and_curriculum(tmp_path, monkeypatch)
     partial = interrupted_run(tmp_path, monkeypatch)
     state = json.loads((partial / "checkpoint" / "state.json").read_text())
     assert state["num_timesteps"] == 128  # checkpointed after the first update, not mid-iteration
+    assert state["curriculum_level"] == 1
     art = train_llc.run(opts(tmp_path, *THREE), resume=True)
+    assert art.metrics["curriculum_level"] == 3
     assert art.metrics["env_steps"] == 384
     rows = (art.path / "learning_curve.csv").read_text().splitlines()
     header = rows[0].split(",")

@@ -11,7 +11,7 @@ import pytest
 from pake.mdp import rewards as R
 from pake.mdp.commands import CommandRanges, Commands, CommandSampler, lerp_range
 from pake.mdp.context import FeetTimers, build_context
-from pake.mdp.curriculum import CurriculumConfig, curriculum_factor, progress
+from pake.mdp.curriculum import CurriculumConfig, curriculum_factor, passes_gate, progress
 from pake.mdp.frames import rot_rp
 from pake.mdp.observations import History, ObservationBuilder, ObservationConfig
 from pake.mdp.terminations import TerminationConfig, fallen
@@ -294,3 +294,22 @@ def test_negative_task_reward_is_floored_so_penalties_never_pay():
     cfg = R.RewardConfig(velocity_tracking=0.0, ee_pose_tracking=0.0)
     total, parts = R.Reward(cfg)(ctx_of(feet=feet))
     assert parts["airtime"] < 0 and total == 0.0
+
+
+def test_curriculum_gate_needs_tracking_and_few_falls():
+    gated = CurriculumConfig(gate_tracking=0.6, gate_fall_rate=0.05)
+    assert passes_gate(gated, 0.7, 0.0)
+    assert not passes_gate(gated, 0.5, 0.0)  # not tracking well enough
+    assert not passes_gate(gated, 0.7, 0.1)  # falling too often
+    assert not passes_gate(gated, None, None)  # no finished episodes yet
+    paper = CurriculumConfig(gate_tracking=0.0, gate_fall_rate=1.0)
+    assert passes_gate(paper, None, None)
+
+
+def test_velocity_kernel_width_comes_from_the_config():
+    ctx = ctx_of(make_state(base_lin_vel=np.zeros(3)), make_cmd(vel=np.array([0.5, 0.0, 0.0])))  # ‖Δv‖² = 0.25
+    assert R.velocity_tracking(ctx, sigma=0.25) == pytest.approx(math.exp(-1.0))
+    for sigma in (0.25, 1.0):
+        cfg = R.RewardConfig(velocity_sigma=sigma)
+        _, parts = R.Reward(cfg)(ctx)
+        assert parts["velocity_tracking"] == pytest.approx(cfg.velocity_tracking * math.exp(-0.25 / sigma))

@@ -9,11 +9,28 @@ from dataclasses import dataclass
 @dataclass
 class CurriculumConfig:
     initial: float = 0.3  # λ_0
-    decay: float = 0.997  # d: λ_c(k) = λ_0 ** (d ** k) after k PPO iterations
+    decay: float = 0.997  # d: λ_c(k) = λ_0 ** (d ** k) after k curriculum levels
+    # Performance gate (not in the paper): a PPO iteration raises the level k only while the
+    # recent episodes track velocity (mean velocity-tracking kernel ≥ gate_tracking) and rarely
+    # fall (fall rate ≤ gate_fall_rate). The paper advances every iteration, but its iteration is
+    # ~10x more samples than ours; ungated, our ranges outgrew the policy (it learned to stand).
+    # gate_tracking = 0 and gate_fall_rate = 1 give the paper's schedule.
+    gate_tracking: float = 0.7  # standing still scores 0.61 at the start ranges (σ = 0.25)
+    gate_fall_rate: float = 0.05
 
 
 def curriculum_factor(cfg: CurriculumConfig, iteration: int) -> float:
     return cfg.initial ** (cfg.decay**iteration)
+
+
+def passes_gate(cfg: CurriculumConfig, tracking: float | None, fall_rate: float | None) -> bool:
+    """Whether the last iteration's statistics let the curriculum advance (no statistics yet:
+    only an ungated curriculum advances)."""
+    if cfg.gate_tracking <= 0.0 and cfg.gate_fall_rate >= 1.0:
+        return True
+    if tracking is None or fall_rate is None:
+        return False
+    return tracking >= cfg.gate_tracking and fall_rate <= cfg.gate_fall_rate
 
 
 def progress(cfg: CurriculumConfig, factor: float) -> float:

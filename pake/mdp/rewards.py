@@ -8,9 +8,10 @@ can shrink but never dominate the task reward. Every term's weighted value is lo
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -27,12 +28,12 @@ def _s(ctx: StepContext) -> float:
 
 
 # ---- task terms (r_pos) -------------------------------------------------------------------
-def velocity_tracking(ctx: StepContext) -> float:
-    """exp(−‖v_xy − v*_xy‖² − 1.5 (ω_z − ω*_z)²) in H."""
+def velocity_tracking(ctx: StepContext, sigma: float = 1.0) -> float:
+    """exp(−(‖v_xy − v*_xy‖² + 1.5 (ω_z − ω*_z)²) / σ) in H; the table's kernel is σ = 1."""
     v, c = ctx.lin_vel_h, ctx.cmd.vel
     ev = (v[0] - c[0]) ** 2 + (v[1] - c[1]) ** 2
     ew = (ctx.ang_vel_h[2] - c[2]) ** 2
-    return math.exp(-ev - 1.5 * ew)
+    return math.exp(-(ev + 1.5 * ew) / sigma)
 
 
 def ee_pose_tracking(ctx: StepContext, sigma: float = 0.05) -> float:
@@ -130,9 +131,17 @@ TERMS: dict[str, tuple[Callable[[StepContext], float], str]] = {
 }
 
 
+# Term parameters taken from RewardConfig fields: term -> {keyword: config field}.
+TERM_PARAMS: dict[str, dict[str, str]] = {
+    "velocity_tracking": {"sigma": "velocity_sigma"},
+    "ee_pose_tracking": {"sigma": "ee_pose_sigma"},
+}
+
+
 @dataclass
 class RewardConfig:
-    """Scale of each term (0 switches it off). Penalty scales are magnitudes."""
+    """Scale of each term (0 switches it off; penalty scales are magnitudes) and the kernel
+    widths of the two tracking terms."""
 
     velocity_tracking: float = 1.0
     ee_pose_tracking: float = 0.5
@@ -146,15 +155,23 @@ class RewardConfig:
     joint_velocity: float = 2e-3
     joint_acceleration: float = 2e-6
     action_smoothness: float = 0.2
+    # σ = 0.25 instead of the table's 1 (departure): with σ = 1 standing still scored 83 % of
+    # perfect tracking at our starting command ranges, and 3 M steps learned to stand; legged_gym
+    # uses 0.25. The paper's 9 B-step budget can afford the flatter kernel, 2 cores cannot.
+    velocity_sigma: float = 0.25
+    ee_pose_sigma: float = 0.05
 
 
 class Reward:
     """The active terms of a :class:`RewardConfig`, combined as r_pos · exp(0.1 r_neg)."""
 
     def __init__(self, cfg: RewardConfig):
-        self.terms = [
-            (f.name, *TERMS[f.name], getattr(cfg, f.name)) for f in fields(cfg) if getattr(cfg, f.name) != 0.0
-        ]
+        self.terms = []
+        for name, (fn, group) in TERMS.items():
+            scale = getattr(cfg, name)
+            if scale != 0.0:
+                params = {k: getattr(cfg, f) for k, f in TERM_PARAMS.get(name, {}).items()}
+                self.terms.append((name, functools.partial(fn, **params) if params else fn, group, scale))
 
     def __call__(self, ctx: StepContext) -> tuple[float, dict[str, float]]:
         r_pos, r_neg, parts = 0.0, 0.0, {}

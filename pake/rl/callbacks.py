@@ -20,9 +20,9 @@ CHECKPOINT_DIR = "checkpoint"
 CURVE_FILE = "learning_curve.csv"
 
 
-def save_checkpoint(model, root: Path, wall_s: float) -> None:
-    """Policy + optimiser, normaliser and step counter, written as one directory and swapped in
-    with a rename, so the checkpoint on disk is always a consistent set."""
+def save_checkpoint(model, root: Path, wall_s: float, curriculum_level: int | None = None) -> None:
+    """Policy + optimiser, normaliser, step counter and curriculum level, written as one
+    directory and swapped in with a rename, so the checkpoint on disk is always a consistent set."""
     ck, tmp, old = root / CHECKPOINT_DIR, root / f"{CHECKPOINT_DIR}.tmp", root / f"{CHECKPOINT_DIR}.old"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
@@ -30,7 +30,10 @@ def save_checkpoint(model, root: Path, wall_s: float) -> None:
     env = model.get_vec_normalize_env()
     if env is not None:
         env.save(str(tmp / "vecnormalize.pkl"))
-    (tmp / "state.json").write_text(json.dumps({"num_timesteps": int(model.num_timesteps), "wall_s": wall_s}))
+    state = {"num_timesteps": int(model.num_timesteps), "wall_s": wall_s}
+    if curriculum_level is not None:
+        state["curriculum_level"] = int(curriculum_level)
+    (tmp / "state.json").write_text(json.dumps(state))
     shutil.rmtree(old, ignore_errors=True)
     if ck.exists():
         os.rename(ck, old)
@@ -63,7 +66,10 @@ def truncate_curve(path: Path, max_steps: int) -> None:
 
 
 class TrainingCallback(BaseCallback):
-    """Once per PPO iteration: set λ_c, log episode statistics (TensorBoard + CSV), checkpoint."""
+    """Once per PPO iteration: set λ_c, log episode statistics (TensorBoard + CSV), checkpoint.
+
+    The curriculum factor is ``curriculum(level)``; the level rises by one after each iteration
+    whose statistics pass ``gate`` (every iteration without a gate: the paper's schedule)."""
 
     def __init__(
         self,
@@ -78,8 +84,11 @@ class TrainingCallback(BaseCallback):
         episode_key: str = "llc_episode",
         log: Callable[[str], None] | None = None,
         curve: str = CURVE_FILE,
+        gate: Callable[[dict], bool] | None = None,
+        level0: int | None = None,
     ):
         super().__init__()
+        self.gate, self.level0 = gate, level0
         self.root, self.curriculum, self.batch = root, curriculum, batch
         self.checkpoint_every, self.progress, self.task = checkpoint_every, progress, task
         self.wall_s0, self.t0 = wall_s0, time.perf_counter()
@@ -103,14 +112,16 @@ class TrainingCallback(BaseCallback):
     def _on_training_start(self) -> None:
         self.t_iter, self.steps_iter = time.perf_counter(), self.num_timesteps
         self.start_iteration = self.iteration
+        # A run from before the gate existed (no saved level) had advanced once per iteration.
+        self.level = self.iteration if self.level0 is None else self.level0
 
     def _on_rollout_start(self) -> None:
         # The previous rollout has been trained on: a checkpoint now is a consistent state.
         if self.iteration > self.start_iteration and self.iteration % self.checkpoint_every == 0:
-            save_checkpoint(self.model, self.root, self.wall_s)
+            save_checkpoint(self.model, self.root, self.wall_s, self.level)
             if self.log is not None and self.last_summary:
                 self.log(f"step {self.num_timesteps:,}: {self.last_desc}", echo=False)
-        self.training_env.env_method("set_curriculum", self.curriculum(self.iteration))
+        self.training_env.env_method("set_curriculum", self.curriculum(self.level))
 
     def _on_step(self) -> bool:
         for info in self.locals["infos"]:
@@ -141,12 +152,20 @@ class TrainingCallback(BaseCallback):
         rate = (self.num_timesteps - self.steps_iter) / max(now - self.t_iter, 1e-9)
         self.t_iter, self.steps_iter = now, self.num_timesteps
         s = self.summary()
-        lam = self.curriculum(self.iteration - 1)  # the factor this rollout was collected with
+        lam = self.curriculum(self.level)  # the factor this rollout was collected with
         for k, v in s.items():
             self.logger.record(f"{'terms' if k.startswith('term_') else 'episode'}/{k}", v)
         self.logger.record("train/curriculum", lam)
         self.logger.record("time/steps_per_s", rate)
-        self.last_summary = {"steps": int(self.num_timesteps), "wall_s": round(self.wall_s, 1), "curriculum": lam, **s}
+        self.last_summary = {
+            "steps": int(self.num_timesteps),
+            "wall_s": round(self.wall_s, 1),
+            "curriculum": lam,
+            "curriculum_level": self.level,
+            **s,
+        }
+        if self.gate is None or (s and self.gate(s)):
+            self.level += 1
         if s:
             self._append_curve(self.last_summary)
         desc = f"{rate:,.0f} steps/s"
@@ -158,8 +177,12 @@ class TrainingCallback(BaseCallback):
     def _append_curve(self, row: dict) -> None:
         path = self.root / self.curve
         new = not path.exists()
+        fields = list(row)
+        if not new:  # keep the columns of the file being continued
+            with open(path, newline="") as f:
+                fields = next(csv.reader(f), fields)
         with open(path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(row), extrasaction="ignore")
+            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
             if new:
                 w.writeheader()
             w.writerow(row)

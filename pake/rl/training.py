@@ -93,9 +93,12 @@ def train(
     log: Callable[..., None] | None = None,
     curve: str = CURVE_FILE,
     seed: int | None = None,
+    gate: Callable[[dict], bool] | None = None,
+    level0: int | None = None,
 ) -> TrainingCallback:
     """``model.learn`` for ``steps`` more env steps with the per-iteration callback; a progress
-    task of ``total`` steps (default: the model's step count + ``steps``)."""
+    task of ``total`` steps (default: the model's step count + ``steps``). ``gate`` and
+    ``level0``: see :class:`TrainingCallback`."""
     batch = ppo.n_envs * ppo.n_steps
     schedule = (lambda _: 1.0) if curriculum is None else functools.partial(curriculum_factor, curriculum)
     done = 0 if reset_num_timesteps else int(model.num_timesteps)
@@ -111,6 +114,8 @@ def train(
         episode_key=episode_key,
         log=log,
         curve=curve,
+        gate=gate,
+        level0=level0,
     )
     if seed is not None:
         # PPO(seed=…) and PPO.load re-seed the env with the saved seed; a resumed run or a new
