@@ -29,9 +29,29 @@ def _timed(fn, seconds: float) -> float:
     return n / dt
 
 
+def _time_phases(model) -> dict[str, float]:
+    """Wrap the model's rollout collection and update to accumulate their wall times."""
+    split = {"rollout": 0.0, "update": 0.0}
+
+    def timed(name, fn):
+        def wrapper(*args, **kwargs):
+            t = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                split[name] += time.perf_counter() - t
+
+        return wrapper
+
+    model.collect_rollouts = timed("rollout", model.collect_rollouts)
+    model.train = timed("update", model.train)
+    return split
+
+
 def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) -> dict:
     from pake.bench.report import result
     from pake.llc.env import LLCEnv, LLCEnvConfig
+    from pake.rl.callbacks import RolloutThreads
     from pake.rl.training import build_model, make_vec_env
     from pake.rl.vec_env import BatchedSubprocVecEnv
     from pake.sim.world import SimWorld, WorldConfig
@@ -75,8 +95,9 @@ def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) ->
         model = build_model(cfg.ppo, cfg.seed, venv, tb_dir=None)
         per_iter = cfg.ppo.n_envs * cfg.ppo.n_steps
         model.learn(per_iter)  # warm-up iteration (first rollout, allocator, threads)
+        split = _time_phases(model)
         t0 = time.perf_counter()
-        model.learn(per_iter * ppo_iterations, reset_num_timesteps=False)
+        model.learn(per_iter * ppo_iterations, reset_num_timesteps=False, callback=RolloutThreads())
         ppo_rate = per_iter * ppo_iterations / (time.perf_counter() - t0)
     finally:
         venv.close()
@@ -90,5 +111,8 @@ def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) ->
         "workers": workers,
         "ppo_rollout": per_iter,
         "ppo_epochs": cfg.ppo.n_epochs,
+        # where an iteration's time goes: collecting the rollout (env steps + inference) vs updating
+        "ppo_rollout_s_per_iter": round(split["rollout"] / ppo_iterations, 2),
+        "ppo_update_s_per_iter": round(split["update"] / ppo_iterations, 2),
     }
     return result("sim", metrics, {"env_vs_raw": round(env_rate / raw, 3)}, TARGETS)

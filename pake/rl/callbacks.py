@@ -13,6 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import torch
 from rich.progress import Progress, TaskID
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -65,7 +66,26 @@ def truncate_curve(path: Path, max_steps: int) -> None:
         csv.writer(f).writerows(kept)
 
 
-class TrainingCallback(BaseCallback):
+class RolloutThreads(BaseCallback):
+    """One torch thread while collecting rollouts, the configured number while updating.
+
+    Rollout inference is batch-32 work: a second intra-op thread only spins on the core a worker
+    process needs (measured ≈ 5 % of rollout time)."""
+
+    def _on_training_start(self) -> None:
+        self.update_threads = torch.get_num_threads()
+
+    def _on_rollout_start(self) -> None:
+        torch.set_num_threads(1)
+
+    def _on_rollout_end(self) -> None:
+        torch.set_num_threads(self.update_threads)
+
+    def _on_step(self) -> bool:
+        return True
+
+
+class TrainingCallback(RolloutThreads):
     """Once per PPO iteration: set λ_c, log episode statistics (TensorBoard + CSV), checkpoint.
 
     The curriculum factor is ``curriculum(level)``; the level rises by one after each iteration
@@ -110,6 +130,7 @@ class TrainingCallback(BaseCallback):
         return self.num_timesteps // self.batch
 
     def _on_training_start(self) -> None:
+        super()._on_training_start()
         self.t_iter, self.steps_iter = time.perf_counter(), self.num_timesteps
         self.start_iteration = self.iteration
         # A run from before the gate existed (no saved level) had advanced once per iteration.
@@ -122,6 +143,7 @@ class TrainingCallback(BaseCallback):
             if self.log is not None and self.last_summary:
                 self.log(f"step {self.num_timesteps:,}: {self.last_desc}", echo=False)
         self.training_env.env_method("set_curriculum", self.curriculum(self.level))
+        super()._on_rollout_start()
 
     def _on_step(self) -> bool:
         for info in self.locals["infos"]:
@@ -148,6 +170,7 @@ class TrainingCallback(BaseCallback):
         return out
 
     def _on_rollout_end(self) -> None:
+        super()._on_rollout_end()
         now = time.perf_counter()
         rate = (self.num_timesteps - self.steps_iter) / max(now - self.t_iter, 1e-9)
         self.t_iter, self.steps_iter = now, self.num_timesteps

@@ -8,6 +8,7 @@ TORQUE_CONTROL (a PyBullet torque lasts one ``stepSimulation``), clipped to the 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,6 +76,8 @@ class SimWorld:
         self.kp = np.concatenate([np.full(len(spec.legs), spec.legs_kp), spec.arm_kp])
         self.kd = np.concatenate([np.full(len(spec.legs), spec.legs_kd), spec.arm_kd])
         self.effort = np.concatenate([spec.legs_effort, spec.arm_effort])
+        self._kp, self._kd, self._effort = self.kp.tolist(), self.kd.tolist(), self.effort.tolist()
+        self._zeros = [0.0] * len(spec.actuated)
         self.joint_friction = np.zeros(len(spec.actuated))
         com = p.getDynamicsInfo(self.body, -1, physicsClientId=cid)[3:5]
         self._com_local = (tuple(com[0]), tuple(com[1]))
@@ -114,23 +117,28 @@ class SimWorld:
 
     def step(self, q_target: np.ndarray, tau_ff: np.ndarray | None = None) -> float:
         """One control step: ``substeps`` × (read joints, PD + feed-forward, clip, friction,
-        stepSimulation). Returns the mean mechanical power Σ|τ·q̇| [W]."""
+        stepSimulation). Returns the mean mechanical power Σ|τ·q̇| [W].
+
+        The per-joint law runs on Python floats: for 18 joints that is ~30 % faster than small
+        numpy arrays, and this loop runs 500 times per simulated second."""
         body, ids, cid = self.body, self.joint_ids, self.cid
-        kp, kd, effort, fric = self.kp, self.kd, self.effort, self.joint_friction
-        v0 = self.cfg.joint_friction_velocity
-        ff = 0.0 if tau_ff is None else tau_ff
+        v0, tanh = self.cfg.joint_friction_velocity, math.tanh
+        ff = self._zeros if tau_ff is None else tau_ff.tolist()
+        gains = list(zip(self._kp, self._kd, self._effort, self.joint_friction.tolist(), q_target.tolist(), ff))
         power = 0.0
         for _ in range(self.cfg.substeps):
             states = p.getJointStates(body, ids, physicsClientId=cid)
-            q = np.fromiter((s[0] for s in states), float, len(ids))
-            qd = np.fromiter((s[1] for s in states), float, len(ids))
-            tau = np.clip(kp * (q_target - q) - kd * qd + ff, -effort, effort)
-            applied = tau - fric * np.tanh(qd / v0)
-            p.setJointMotorControlArray(body, ids, p.TORQUE_CONTROL, forces=applied.tolist(), physicsClientId=cid)
+            tau, applied = [], []
+            for (q, qd, _, _), (kp, kd, limit, fric, target, u) in zip(states, gains):
+                t = kp * (target - q) - kd * qd + u
+                t = limit if t > limit else (-limit if t < -limit else t)
+                tau.append(t)
+                applied.append(t - fric * tanh(qd / v0))
+                power += abs(t * qd)
+            p.setJointMotorControlArray(body, ids, p.TORQUE_CONTROL, forces=applied, physicsClientId=cid)
             p.stepSimulation(physicsClientId=cid)
-            power += float(np.abs(tau * qd).sum())
-        self._tau = tau
-        self._q = q.tolist()
+        self._tau = np.array(tau)
+        self._q = [s[0] for s in states]
         return power / self.cfg.substeps
 
     # ---- sensing ----------------------------------------------------------------------
