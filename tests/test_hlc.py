@@ -56,6 +56,47 @@ def test_action_to_latent_is_scaled_tanh(pipeline):
     env.close()
 
 
+@pytest.mark.parametrize("learner", ["hlc", "llc", None])
+def test_step_many_matches_stepping_each_env(pipeline, learner):
+    """The batched lockstep step (a worker's group) gives each env what its own step gives,
+    through episode ends (the smoke episodes are 0.5 s = 50 LLC steps)."""
+    from pake.knf.decode import Knf
+    from pake.rl.frozen import FrozenPolicy
+
+    root, knf_art, _, hlc = pipeline
+    knf = Knf.load(knf_art.id, root, SPEC)
+    llc = FrozenPolicy.load(hlc.path / "llc")
+    frozen_hlc = FrozenPolicy.load(hlc.path / "hlc") if learner is None else None
+    cfg = train_hlc.resolve_config(train_hlc.HLCTrainConfig, train_hlc.PROFILES, opts(root)).env
+
+    def make() -> list[SystemEnv]:
+        envs = [SystemEnv(SPEC, cfg, knf, llc_policy=llc, hlc_policy=frozen_hlc, learner=learner) for _ in range(3)]
+        for i, e in enumerate(envs):
+            e.reset(seed=i)
+        return envs
+
+    one, many = make(), make()
+    dim = 12
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(60):
+        actions = [rng.normal(0, 1, dim) if learner else None for _ in range(3)]
+        a = [e.step(x) for e, x in zip(one, actions)]
+        b = SystemEnv.step_many(many, actions)
+        for (oa, ra, ta, tra, _), (ob, rb, tb, trb, info), ea, eb in zip(a, b, one, many):
+            assert (ta, tra) == (tb, trb)
+            # Batched float32 decodes differ from single ones in the last bits, which the
+            # physics then amplifies a little: equal up to that, not bit for bit.
+            assert ra == pytest.approx(rb, rel=1e-3, abs=1e-5)
+            assert np.allclose(oa["actor"], ob["actor"], rtol=1e-3, atol=1e-3)
+            if tb or trb:
+                assert "hlc_episode" in info
+                ends += 1
+                ea.reset(seed=ends)
+                eb.reset(seed=ends)
+    assert ends >= 3
+
+
 def test_train_hlc_artifact_holds_hlc_and_finetuned_llc(pipeline):
     _, knf, llc, hlc = pipeline
     for sub in ("hlc", "llc"):

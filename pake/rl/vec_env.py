@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import sys
+import time
 import traceback
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 EnvFn = Callable[[int], gym.Env]
@@ -39,11 +39,21 @@ def _views(blocks: dict) -> dict:
 
 
 class _Group:
-    """The envs of one worker and the loop that serves the main process."""
+    """The envs of one worker and the loop that serves the main process.
+
+    An env class may define ``step_many(envs, actions) -> [(obs, reward, terminated, truncated,
+    info), ...]`` to step all of a group's envs in lockstep (the system env batches its KNF
+    decodes and frozen-policy inference that way); otherwise each env steps on its own. The
+    group keeps SB3's episode statistics (``info["episode"]``, what a Monitor would add).
+    """
 
     def __init__(self, env_fn: EnvFn, indices: list[int], blocks: dict):
         self.indices = indices
-        self.envs = [Monitor(env_fn(i)) for i in indices]
+        self.envs = [env_fn(i) for i in indices]
+        self.step_many = getattr(type(self.envs[0]), "step_many", None)
+        self.returns = np.zeros(len(indices))
+        self.lengths = np.zeros(len(indices), dtype=np.int64)
+        self.t0 = time.time()
         self.b = _views(blocks)
 
     def _write(self, i: int, obs: dict) -> None:
@@ -52,24 +62,37 @@ class _Group:
 
     def reset(self, seeds: list, options: list) -> list[dict]:
         infos = []
-        for env, i in zip(self.envs, self.indices):
+        for j, (env, i) in enumerate(zip(self.envs, self.indices)):
             kw = {"options": options[i]} if options[i] else {}
             obs, info = env.reset(seed=seeds[i], **kw)
+            self.returns[j], self.lengths[j] = 0.0, 0
             self._write(i, obs)
             infos.append(info)
         return infos
 
     def step(self) -> list[dict]:
-        infos = []
         b = self.b
-        for env, i in zip(self.envs, self.indices):
-            obs, rew, terminated, truncated, info = env.step(b["actions"][i])
+        actions = [b["actions"][i] for i in self.indices]
+        if self.step_many is not None:
+            results = self.step_many(self.envs, actions)
+        else:
+            results = [env.step(a) for env, a in zip(self.envs, actions)]
+        infos = []
+        for j, (env, i, (obs, rew, terminated, truncated, info)) in enumerate(zip(self.envs, self.indices, results)):
             b["rewards"][i] = rew
+            self.returns[j] += rew
+            self.lengths[j] += 1
             done = terminated or truncated
             b["dones"][i] = done
             info["TimeLimit.truncated"] = truncated and not terminated
             if done:
                 info["terminal_observation"] = obs
+                info["episode"] = {
+                    "r": float(self.returns[j]),
+                    "l": int(self.lengths[j]),
+                    "t": round(time.time() - self.t0, 6),
+                }
+                self.returns[j], self.lengths[j] = 0.0, 0
                 obs, _ = env.reset()
             self._write(i, obs)
             infos.append(info)
@@ -81,7 +104,7 @@ class _Group:
             return self.step()
         if cmd == "reset":
             return self.reset(*data)
-        mine = [(e.unwrapped, i) for e, i in zip(self.envs, self.indices)]
+        mine = list(zip(self.envs, self.indices))
         if cmd == "call":
             name, args, kwargs, idx = data
             return [getattr(e, name)(*args, **kwargs) for e, i in mine if i in idx]
@@ -256,7 +279,7 @@ class BatchedSubprocVecEnv(VecEnv):
         return [v for g in self._broadcast("call", data) for v in g]
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
-        return [wrapper_class is Monitor for _ in self._idx(indices)]
+        return [False for _ in self._idx(indices)]  # the group records episode statistics itself
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return self.env_method("render")
