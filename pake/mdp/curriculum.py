@@ -9,14 +9,17 @@ from dataclasses import dataclass
 @dataclass
 class CurriculumConfig:
     initial: float = 0.3  # λ_0
-    decay: float = 0.997  # d: λ_c(k) = λ_0 ** (d ** k) after k curriculum levels
+    # d: λ_c(k) = λ_0 ** (d ** k) after k curriculum levels. The paper's 0.997 is per iteration
+    # of thousands of GPU envs; ours are 8192 steps each, so a level moves faster (0.3 → 0.95 in
+    # ~300 levels = 2.5 M steps) but only when the gate below lets it (departure, documented).
+    decay: float = 0.99
     # Performance gate (not in the paper): a PPO iteration raises the level k only while the
-    # recent episodes track velocity (mean velocity-tracking kernel ≥ gate_tracking) and rarely
-    # fall (fall rate ≤ gate_fall_rate). The paper advances every iteration, but its iteration is
-    # ~10x more samples than ours; ungated, our ranges outgrew the policy (it learned to stand).
-    # gate_tracking = 0 and gate_fall_rate = 1 give the paper's schedule.
-    gate_tracking: float = 0.7  # standing still scores 0.61 at the start ranges (σ = 0.25)
-    gate_fall_rate: float = 0.05
+    # recent episodes track velocity (mean velocity-tracking kernel ≥ gate_tracking; standing
+    # still scores 0.61 at the start ranges with σ = 0.25) and rarely fall (fall rate ≤
+    # gate_fall_rate). Ungated, our ranges outgrew the policy and it learned to stand.
+    # gate_tracking = 0 and gate_fall_rate = 1 give the paper's ungated schedule.
+    gate_tracking: float = 0.65
+    gate_fall_rate: float = 0.10
 
 
 def curriculum_factor(cfg: CurriculumConfig, iteration: int) -> float:

@@ -148,13 +148,13 @@ class RewardConfig:
     airtime: float = 2.0
     foot_slip: float = 0.5
     foot_clearance: float = 10.0
-    torso_posture: float = 50.0
+    torso_posture: float = 150.0  # 50 left the height error at 8 cm (posture cost 3 % of r)
     nominal_pose: float = 0.5
     base_regularization: float = 2.0
     torque: float = 2e-4
     joint_velocity: float = 2e-3
-    joint_acceleration: float = 2e-6
-    action_smoothness: float = 0.2
+    joint_acceleration: float = 5e-7  # 2e-6 was the largest penalty at λ_c = 0.3 already
+    action_smoothness: float = 0.1
     # σ = 0.25 instead of the table's 1 (departure): with σ = 1 standing still scored 83 % of
     # perfect tracking at our starting command ranges, and 3 M steps learned to stand; legged_gym
     # uses 0.25. The paper's 9 B-step budget can afford the flatter kernel, 2 cores cannot.
