@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-from typing import Annotated
+from typing import Annotated, Optional
 
 import typer
 
 from pake_cli import options as o
-from pake_cli.app import app, out
+from pake_cli.app import app, bench_app, out
 
 
 @app.command("train-hlc")
@@ -58,3 +58,25 @@ def evaluate(
     else:
         out.print((art.path / "table_i.md").read_text(), markup=False)
         out.print(f"report: {art.path / 'report.md'}", soft_wrap=True)
+
+
+@bench_app.command("hlc")
+def bench_hlc(
+    as_json: Annotated[bool, typer.Option("--json", help="Print exactly one JSON object on stdout.")] = False,
+    knf: Annotated[
+        Optional[str], typer.Option("--knf", help="knf artifact or knf.pt [default: an untrained local-profile flow].")
+    ] = None,
+    llc: Annotated[
+        Optional[str], typer.Option("--llc", help="llc artifact [default: an untrained local-profile policy].")
+    ] = None,
+    artifacts_dir: o.ArtifactsDir = None,
+    n_envs: Annotated[int, typer.Option(help="Envs in the group (one vector-env worker's share).")] = 16,
+    seconds: Annotated[float, typer.Option(help="Timing window per measurement [s].")] = 5.0,
+) -> None:
+    """System-env throughput for HLC training: envs stepped one by one vs in lockstep with batched
+    KNF decodes and LLC inference (one process, one torch thread, as in a vector-env worker)."""
+    from pake.bench.hlc import bench_hlc as run_bench
+    from pake.bench.report import emit
+    from pake_cli.app import err
+
+    emit(run_bench(knf, llc, str(o.artifacts_root(artifacts_dir)), n_envs, seconds), as_json, out, err)

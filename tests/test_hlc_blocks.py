@@ -98,3 +98,16 @@ def test_feasible_workspace_volume_and_torso_exclusion():
     ori_bad = np.r_[np.ones(8), 0.0, 0.0]
     vol = M.feasible_workspace(targets, pos, ori_bad, np.array([0.5, 0.5, 0.5]), np.full(3, 0.2))
     assert vol["ori<0.20"] == 0.0 and vol["pos<0.10"] == pytest.approx(1.0)
+
+
+def test_bench_hlc_prints_the_design_contract(tmp_path):
+    """`pake bench hlc` measures both ways of stepping the system env and reports their ratio."""
+    from pake.bench.hlc import bench_hlc
+
+    res = bench_hlc(None, None, str(tmp_path), n_envs=2, seconds=0.1)
+    assert res["bench"] == "hlc" and set(res) >= {"metrics", "ratios", "machine"}
+    m = res["metrics"]
+    assert m["single_hlc_steps_per_s"] > 0 and m["batched_hlc_steps_per_s"] > 0
+    assert res["ratios"]["batched_vs_single"] == pytest.approx(
+        m["batched_hlc_steps_per_s"] / m["single_hlc_steps_per_s"], rel=0.05
+    )

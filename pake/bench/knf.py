@@ -26,6 +26,20 @@ def _rate(fn, items: int, seconds: float) -> float:
     return best
 
 
+def untrained_knf(spec) -> Knf:
+    """Speed does not depend on the weights: a freshly initialised local-profile flow."""
+    from stages.common import StageOptions, resolve_config
+    from stages.train_knf import PROFILES, KnfConfig, build_flow
+
+    cfg: KnfConfig = resolve_config(KnfConfig, PROFILES, StageOptions(profile="local"))
+    stats = {"mean": [0.3, 0.0, 0.8], "std": [0.25, 0.29, 0.28]}
+    knf = Knf(build_flow(cfg, spec.ref_dim), Normalizer.from_dataset(spec, stats), spec)
+    for p in knf.flow.parameters():
+        torch.nn.init.normal_(p, std=0.02)
+    knf.flow.requires_grad_(False)
+    return knf
+
+
 def bench_knf(knf_ref: str | None, artifacts_dir: str, seconds: float, threads: int) -> dict:
     from pake.knf import train as T
     from stages.common import StageOptions, resolve_config
@@ -36,13 +50,8 @@ def bench_knf(knf_ref: str | None, artifacts_dir: str, seconds: float, threads: 
     if knf_ref:
         knf = Knf.load(knf_ref, artifacts_dir, spec)
         source = knf_ref
-    else:  # speed does not depend on the weights: a freshly initialised local-profile flow
-        stats = {"mean": [0.3, 0.0, 0.8], "std": [0.25, 0.29, 0.28]}
-        knf = Knf(build_flow(cfg, spec.ref_dim), Normalizer.from_dataset(spec, stats), spec)
-        for p in knf.flow.parameters():
-            torch.nn.init.normal_(p, std=0.02)
-        knf.flow.requires_grad_(False)
-        source = "untrained local-profile flow"
+    else:
+        knf, source = untrained_knf(spec), "untrained local-profile flow"
     gen = torch.Generator().manual_seed(0)
     low, high = knf.low.double(), knf.high.double()
     q = low + (high - low) * torch.rand((65_536, spec.ref_dim), generator=gen, dtype=torch.float64)

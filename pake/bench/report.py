@@ -59,7 +59,9 @@ def emit(res: dict, as_json: bool, out: Console, err: Console) -> None:
     out.print(table)
 
 
-def _fmt(v: float | int) -> str:
+def _fmt(v: float | int | str) -> str:
+    if isinstance(v, str):
+        return escape(v)
     if isinstance(v, float) and 0 < abs(v) < 0.01:
         return f"{v:.3g}"
     return f"{v:,.3f}" if isinstance(v, float) and abs(v) < 100 else f"{v:,.0f}"
