@@ -48,6 +48,7 @@ class EvaluateConfig:
     episode_s: float = 6.0
     settle_s: float = 2.0  # Sec. IV-C
     workers: int = 2
+    lockstep: int = 16  # episodes a worker steps together (batched KNF decodes and inference)
     methods: tuple[str, ...] = ("PAKE", "(-)HLC")
 
     def validate(self) -> None:
@@ -83,30 +84,47 @@ def episode_specs(cfg: EvaluateConfig, spec, env: HLCEnvConfig) -> list[dict]:
     return out
 
 
+def _record(name: str, ep: dict, summary: dict) -> dict:
+    return {
+        "method": name,
+        "episode": ep["index"],
+        **{k: summary["errors"][k] for k in METRICS},
+        "fell": summary["fell"],
+        "x": ep["target"][0],
+        "y": ep["target"][1],
+        "z": ep["target"][2],
+    }
+
+
 def _run(job) -> list[dict]:
-    name, inputs, items = job
+    """One worker's episodes of one method, ``lockstep`` at a time: an env class with
+    ``step_many`` (the system env) then batches its KNF decodes and policy inference over them.
+    Each episode is seeded on its own, so the grouping changes no targets or commands."""
+    name, inputs, items, lockstep = job
     torch.set_num_threads(1)
-    env = METHODS[name].build(inputs)
-    records = []
-    for ep in items:
-        env.reset(seed=ep["seed"], options={"trajectory": ep["trajectory"], "velocity": ep["velocity"]})
-        while True:
-            _, _, terminated, truncated, info = env.step(None)
+    envs = [METHODS[name].build(inputs) for _ in range(max(1, min(lockstep, len(items))))]
+    step_many = getattr(type(envs[0]), "step_many", None)
+    queue, active, records = list(items), {}, []
+
+    def start(j: int) -> None:
+        ep = queue.pop(0)
+        envs[j].reset(seed=ep["seed"], options={"trajectory": ep["trajectory"], "velocity": ep["velocity"]})
+        active[j] = ep
+
+    for j in range(len(envs)):
+        if queue:
+            start(j)
+    while active:
+        idx = list(active)
+        group = [envs[j] for j in idx]
+        results = step_many(group, [None] * len(group)) if step_many else [e.step(None) for e in group]
+        for j, (_, _, terminated, truncated, info) in zip(idx, results):
             if terminated or truncated:
-                break
-        summary = info["hlc_episode"]
-        records.append(
-            {
-                "method": name,
-                "episode": ep["index"],
-                **{k: summary["errors"][k] for k in METRICS},
-                "fell": summary["fell"],
-                "x": ep["target"][0],
-                "y": ep["target"][1],
-                "z": ep["target"][2],
-            }
-        )
-    env.close()
+                records.append(_record(name, active.pop(j), info["hlc_episode"]))
+                if queue:
+                    start(j)
+    for e in envs:
+        e.close()
     return records
 
 
@@ -144,12 +162,14 @@ def run(opts: StageOptions, hlc_ref: str) -> Artifact:
     ctx = mp.get_context("fork" if sys.platform == "linux" else "spawn")
     for name in cfg.methods:
         stage.log(f"{name}: {cfg.episodes} episodes of {cfg.episode_s:.0f} s on {cfg.workers} worker(s)")
-        jobs = [(name, inputs, episodes[w :: cfg.workers]) for w in range(cfg.workers) if episodes[w :: cfg.workers]]
+        shares = [episodes[w :: cfg.workers] for w in range(cfg.workers)]
+        jobs = [(name, inputs, share, cfg.lockstep) for share in shares if share]
         if len(jobs) == 1:
-            records += _run(jobs[0])
+            done = _run(jobs[0])
         else:
             with ctx.Pool(len(jobs)) as pool:
-                records += [r for group in pool.map(_run, jobs) for r in group]
+                done = [r for group in pool.map(_run, jobs) for r in group]
+        records += sorted(done, key=lambda r: r["episode"])
     table = build_table(records, cfg.methods, spec)
     write_outputs(root, records, table, cfg)
     art = stage.commit({"table": table})

@@ -129,6 +129,23 @@ def test_evaluate_writes_table_i_and_report(pipeline):
     assert "![violin plot](violin.png)" in (art.path / "report.md").read_text()
 
 
+def test_evaluate_lockstep_groups_change_no_episode(pipeline):
+    """Episodes stepped together (batched inference) give the errors they give one at a time."""
+    import csv
+
+    root, _, _, hlc = pipeline
+    rows = {}
+    for lockstep in (1, 3):
+        art = evaluate.run(opts(root, f"lockstep={lockstep}", "workers=1"), hlc.id)
+        with open(art.path / "episodes.csv", newline="") as f:
+            rows[lockstep] = list(csv.DictReader(f))
+    assert [(r["method"], r["episode"]) for r in rows[1]] == [(r["method"], r["episode"]) for r in rows[3]]
+    for a, b in zip(rows[1], rows[3]):
+        assert a["fell"] == b["fell"]
+        for k in ("ee_pos", "ee_ori", "vel_xy", "yaw_rate"):
+            assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-2, abs=1e-4), k
+
+
 def test_evaluate_refuses_bad_inputs(pipeline, tmp_path):
     root, _, _, hlc = pipeline
     with pytest.raises(PakeError, match="not found"):
