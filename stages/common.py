@@ -4,6 +4,8 @@ the artifact, rich progress and the closing summary table."""
 from __future__ import annotations
 
 import datetime as _dt
+import os
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,7 +17,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from pake.artifacts import Artifact, ArtifactBuilder, ArtifactStore, artifact_id
+from pake.artifacts.store import MANIFEST, read_manifest
 from pake.config import resolve, to_dict
+from pake.errors import PakeError
 from pake.robot import RobotSpec, load_spec
 from pake.robot.spec import REPO_ROOT
 
@@ -102,11 +106,35 @@ class StageRun:
         )
         return art
 
+    def shipped(self) -> Artifact | None:
+        """A finished artifact of this very id shipped in ``pretrained/`` (any directory name,
+        e.g. ``pretrained/llc-local``), installed into the store so that later stages find it by
+        id; ``--force`` ignores it. Checked in full (hashes) before it is installed."""
+        if self.opts.force:
+            return None
+        for d in pretrained_dirs(self.store):
+            for manifest in sorted(d.glob(f"*/{MANIFEST}")):
+                try:
+                    head = read_manifest(manifest.parent)
+                except PakeError:
+                    continue
+                if head.get("kind") != self.kind or head.get("id") != self.id:
+                    continue
+                ArtifactStore(d.parent).load(str(manifest.parent), self.kind, robot_hash=self.spec.hash)
+                dest = self.store.path(self.kind, self.id)
+                tmp = dest.parent / f".install-{self.id}"
+                shutil.rmtree(tmp, ignore_errors=True)
+                shutil.copytree(manifest.parent, tmp)
+                os.replace(tmp, dest)
+                self.console.print(f"installed the shipped {self.kind} {self.id} from {manifest.parent}")
+                return self.store.load(self.id, self.kind, robot_hash=self.spec.hash, deep=False)
+        return None
+
     def shipped_partial(self) -> Path | None:
         """A partial run of this very id shipped with the repository (``pretrained/<kind>-partial-<id>``),
         so a long training continues across machines and sessions."""
         name = f"{self.kind}-partial-{self.id}"
-        for root in (self.store.root / "pretrained", REPO_ROOT / "artifacts" / "pretrained"):
+        for root in pretrained_dirs(self.store):
             if (root / name).is_dir():
                 return root / name
         return None
@@ -114,6 +142,12 @@ class StageRun:
     @property
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
+
+
+def pretrained_dirs(store: ArtifactStore) -> list[Path]:
+    """Where shipped artifacts live: ``<artifacts>/pretrained`` and the repository's ``artifacts/pretrained``."""
+    dirs = [store.root / "pretrained", REPO_ROOT / "artifacts" / "pretrained"]
+    return list(dict.fromkeys(d.resolve() for d in dirs if d.is_dir()))
 
 
 def summary_table(title: str, rows: dict[str, Any]) -> Table:

@@ -27,8 +27,7 @@ from pake.knf.decode import MODEL_FILE, Knf
 from pake.knf.flow import KnfFlow
 from pake.knf.normalize import COND_DIM, Normalizer
 from pake.robot import DEFAULT_SPEC
-from pake.robot.spec import REPO_ROOT
-from stages.common import StageOptions, StageRun, resolve_config, summary_table
+from stages.common import StageOptions, StageRun, pretrained_dirs, resolve_config, summary_table
 
 KIND = "knf"
 CHECKPOINT = "checkpoint.pt"
@@ -168,12 +167,6 @@ def _resume_source(ref: str, store: ArtifactStore, cfg_dict: dict, spec) -> dict
     if state.get("step", 0) > cfg_dict["steps"]:
         raise PakeError(f"--resume-from {ref}: {where} is at step {state['step']}, beyond steps={cfg_dict['steps']}")
     return state
-
-
-def pretrained_dirs(store: ArtifactStore) -> list[Path]:
-    """Where shipped KNFs live: ``<artifacts>/pretrained`` and the repository's ``artifacts/pretrained``."""
-    dirs = [store.root / "pretrained", REPO_ROOT / "artifacts" / "pretrained"]
-    return list(dict.fromkeys(d.resolve() for d in dirs if d.is_dir()))
 
 
 def find_pretrained(store: ArtifactStore, art_id: str) -> Artifact | None:

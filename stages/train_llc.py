@@ -61,7 +61,8 @@ PROFILES = {
         "env.episode_s": 2.0,
         "env.settle_s": 0.5,
     },
-    "local": {},
+    # Sized to finish in one ~2 h sitting on 2 cores (≈ 1.5 k env steps/s); resumable anyway.
+    "local": {"ppo.total_timesteps": 10_000_000},
     # The paper pretrains for ≈ 9 B steps on a GPU (Sec. IV-A); here: many cores, many envs.
     "paper": {
         "ppo.total_timesteps": 9_000_000_000,
@@ -93,7 +94,7 @@ def env_fn(cfg: LLCTrainConfig):
 def run(opts: StageOptions, resume: bool = False) -> Artifact:
     cfg: LLCTrainConfig = resolve_config(LLCTrainConfig, PROFILES, opts)
     stage = StageRun(KIND, cfg, opts)
-    if (done := stage.existing()) is not None:
+    if (done := stage.existing() or stage.shipped()) is not None:
         stage.console.print(f"[green]llc {stage.id} is up to date[/] ({done.path}); --force retrains it")
         return done
     builder = stage.begin(fresh=not resume)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import io
 import json
+import shutil
 from dataclasses import replace
 
 import numpy as np
@@ -285,3 +286,19 @@ def test_resume_picks_up_a_shipped_partial_run(tmp_path, monkeypatch):
     art = train_llc.run(opts(tmp_path, *THREE), resume=True)
     assert art.metrics["env_steps"] == 384
     assert "continuing the run shipped in" in (art.path / "log.txt").read_text()
+
+
+def test_a_shipped_finished_llc_counts_as_built(smoke_llc, tmp_path):
+    """`make all` on a fresh clone uses `pretrained/llc-local` (any name, matched by id) instead
+    of retraining, installed into the store so later stages find it by id; a corrupted one is
+    refused with a one-line error."""
+    root, art = smoke_llc
+    shipped = tmp_path / "pretrained" / "llc-local"
+    shutil.copytree(art.path, shipped)
+    got = train_llc.run(opts(tmp_path))
+    assert got.id == art.id and got.path == tmp_path / "llc" / art.id
+    assert not got.verify()
+    shutil.rmtree(got.path)
+    (shipped / "policy.zip").write_bytes(b"not a policy")
+    with pytest.raises(PakeError, match="corrupted"):
+        train_llc.run(opts(tmp_path))
