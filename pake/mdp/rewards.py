@@ -155,7 +155,7 @@ class RewardConfig:
     joint_velocity: float = 2e-3
     joint_acceleration: float = 5e-7  # 2e-6 was the largest penalty at λ_c = 0.3 already
     action_smoothness: float = 0.1
-    # σ = 0.25 instead of the table's 1 (departure): with σ = 1 standing still scored 83 % of
+    # σ = 0.25 instead of the table's 1 (departure): with σ = 1 standing still scores 87 % of
     # perfect tracking at our starting command ranges, and 3 M steps learned to stand; legged_gym
     # uses 0.25. The paper's 9 B-step budget can afford the flatter kernel, 2 cores cannot.
     velocity_sigma: float = 0.25
