@@ -47,7 +47,9 @@ class HLCTrainConfig:
     hlc_steps: int = 2_000_000  # per phase
     llc_steps: int = 1_000_000  # per phase
     hlc_ppo: PPOConfig = field(default_factory=lambda: PPOConfig(log_std_init=-0.5, ent_coef=0.001))
-    llc_ppo: PPOConfig = field(default_factory=lambda: PPOConfig(learning_rate=1e-4, lr_final=5e-5, ent_coef=0.0))
+    llc_ppo: PPOConfig = field(  # γ as in the LLC's pretraining (100 Hz)
+        default_factory=lambda: PPOConfig(learning_rate=1e-4, lr_final=5e-5, ent_coef=0.0, gamma=0.995)
+    )
 
     def validate(self) -> None:
         for name, p in (("hlc_ppo", self.hlc_ppo), ("llc_ppo", self.llc_ppo)):
@@ -70,7 +72,9 @@ PROFILES = {
         **{f"hlc_ppo.{k}": v for k, v in _SMOKE_PPO.items()},
         **{f"llc_ppo.{k}": v for k, v in _SMOKE_PPO.items()},
     },
-    "local": {},
+    # The paper spends ≈ 1/9 of the LLC's budget here (1 B vs 9 B steps, Sec. IV-A); the local
+    # LLC has 10 M, so 2 × (1 M HLC + 0.5 M LLC) steps.
+    "local": {"phases": 2, "hlc_steps": 1_000_000, "llc_steps": 500_000},
     # The paper: ≈ 1 B env steps for HLC training + LLC fine-tuning (Sec. IV-A).
     "paper": {"phases": 20, "hlc_steps": 35_000_000, "llc_steps": 15_000_000},
 }

@@ -37,7 +37,9 @@ class LLCTrainConfig:
     env: LLCEnvConfig = field(default_factory=LLCEnvConfig)
     # Initial action std e^-0.5 ≈ 0.6 (× 0.25 rad action scale): e^-1 explored too little to
     # leave the standing optimum.
-    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(log_std_init=-0.5))
+    # γ = 0.995: a 2 s horizon at the paper's 100 Hz policy rate (legged_gym's 0.99 at 50 Hz);
+    # with 0.99 (1 s) a topple foreseen more than a second ahead cost the policy almost nothing.
+    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(log_std_init=-0.5, gamma=0.995))
 
     def validate(self) -> None:
         p = self.ppo

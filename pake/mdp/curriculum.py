@@ -17,9 +17,10 @@ class CurriculumConfig:
     # recent episodes track velocity (mean velocity-tracking kernel ≥ gate_tracking; standing
     # still scores 0.61 at the start ranges with σ = 0.25) and rarely fall (fall rate ≤
     # gate_fall_rate). Ungated, our ranges outgrew the policy and it learned to stand.
+    # With a 10 % fall gate the level never left λ_0 in 1.3 M steps (falls stayed 12-16 %).
     # gate_tracking = 0 and gate_fall_rate = 1 give the paper's ungated schedule.
     gate_tracking: float = 0.65
-    gate_fall_rate: float = 0.10
+    gate_fall_rate: float = 0.15
 
 
 def curriculum_factor(cfg: CurriculumConfig, iteration: int) -> float:
