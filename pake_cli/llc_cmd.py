@@ -24,15 +24,26 @@ def train_llc(
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue from the last checkpoint of an interrupted run (same config).")
     ] = False,
+    init_from: Annotated[
+        Optional[str],
+        typer.Option(
+            "--init-from",
+            metavar="ID_OR_PATH",
+            help="Continue training a finished LLC (policy, normaliser, step counter, curriculum level, "
+            "learning curve) up to ppo.total_timesteps in all; the result is a new artifact.",
+        ),
+    ] = None,
 ) -> None:
     """Pretrain the low-level imitation controller with PPO (asymmetric actor-critic, PyBullet).
 
     The LLC tracks base-velocity commands and torso (height, roll, pitch) commands while the arm
     holds the partial reference's joints (paper Sec. III-C). Checkpoints every few PPO iterations.
+    Example: train 10 M more steps on top of a finished 10 M-step LLC:
+    pake train-llc --init-from artifacts/pretrained/llc-local --set ppo.total_timesteps=20000000
     """
     from stages import train_llc as stage
 
-    art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), resume=resume)
+    art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), resume=resume, init_from=init_from)
     o.write_stamp(stamp, art.id)
 
 

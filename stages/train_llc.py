@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from pake.artifacts import Artifact
+from pake.artifacts import Artifact, ArtifactStore
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
 from pake.mdp.curriculum import passes_gate
@@ -85,6 +85,14 @@ def curriculum_gate(env: LLCEnvConfig, summary: dict) -> bool:
     )
 
 
+def load_init_model(path, venv, tb_dir, ppo: PPOConfig, init_id: str):
+    """The ``--init-from`` policy on this run's env, with this run's PPO settings."""
+    try:
+        return load_model(path, venv, tb_dir, ppo)
+    except ValueError as e:  # SB3: the observation/action spaces differ
+        raise PakeError(f"--init-from {init_id}: its policy does not fit this env ({e})") from None
+
+
 def make_env(robot: str, env_cfg: LLCEnvConfig, index: int) -> LLCEnv:
     return LLCEnv(load_spec(robot), env_cfg)
 
@@ -93,9 +101,24 @@ def env_fn(cfg: LLCTrainConfig):
     return functools.partial(make_env, cfg.robot, cfg.env)
 
 
-def run(opts: StageOptions, resume: bool = False) -> Artifact:
+def warm_start(opts: StageOptions, cfg: LLCTrainConfig, ref: str) -> Artifact:
+    """The finished LLC a run continues from (``--init-from``): same robot, fewer steps than
+    this run's budget. Its policy, normaliser, step counter, curriculum level and learning curve
+    carry over, so sessions of a few hours each add up to one longer training."""
+    init = ArtifactStore(opts.artifacts_dir).load(ref, KIND, robot_hash=load_spec(cfg.robot).hash)
+    steps = int(init.metrics.get("env_steps", 0))
+    if steps >= cfg.ppo.total_timesteps:
+        raise PakeError(
+            f"--init-from {ref}: it has trained {steps:,} env steps, ppo.total_timesteps={cfg.ppo.total_timesteps:,} "
+            "leaves nothing to train (the budget counts the steps carried over); raise it"
+        )
+    return init
+
+
+def run(opts: StageOptions, resume: bool = False, init_from: str | None = None) -> Artifact:
     cfg: LLCTrainConfig = resolve_config(LLCTrainConfig, PROFILES, opts)
-    stage = StageRun(KIND, cfg, opts)
+    init = warm_start(opts, cfg, init_from) if init_from else None
+    stage = StageRun(KIND, cfg, opts, {"init": init} if init else None)
     if (done := stage.existing() or stage.shipped()) is not None:
         stage.console.print(f"[green]llc {stage.id} is up to date[/] ({done.path}); --force retrains it")
         return done
@@ -112,10 +135,25 @@ def run(opts: StageOptions, resume: bool = False) -> Artifact:
     p = cfg.ppo
     batch = p.n_envs * p.n_steps
     ck = root / CHECKPOINT_DIR
-    venv = make_vec_env(env_fn(cfg), p, cfg.seed, ck / "vecnormalize.pkl" if state else None)
+    warm = state is None and init is not None
+    if warm:
+        state = {
+            "num_timesteps": int(init.metrics["env_steps"]),
+            "wall_s": float(init.metrics.get("wall_s", 0.0)),
+            "curriculum_level": init.metrics.get("curriculum_level"),
+        }
+        policy, norm = init.path / POLICY_FILE, init.path / NORMALIZER_FILE
+        if (init.path / CURVE_FILE).exists():
+            shutil.copyfile(init.path / CURVE_FILE, root / CURVE_FILE)
+        stage.log(f"--init-from {init.id}: continuing its policy from step {state['num_timesteps']:,}")
+    else:
+        policy, norm = ck / "model.zip", ck / "vecnormalize.pkl"
+    venv = make_vec_env(env_fn(cfg), p, cfg.seed, norm if state else None)
     try:
-        if state:
-            model = load_model(ck / "model.zip", venv, root / "tb")
+        if warm:
+            model = load_init_model(policy, venv, root / "tb", p, init.id)
+        elif state:
+            model = load_model(policy, venv, root / "tb")
             if model.num_timesteps != state["num_timesteps"]:
                 raise PakeError(
                     f"{ck}: checkpoint is inconsistent (model at {model.num_timesteps:,} steps, state at "

@@ -302,3 +302,21 @@ def test_a_shipped_finished_llc_counts_as_built(smoke_llc, tmp_path):
     (shipped / "policy.zip").write_bytes(b"not a policy")
     with pytest.raises(PakeError, match="corrupted"):
         train_llc.run(opts(tmp_path))
+
+
+def test_init_from_continues_a_finished_llc(smoke_llc, tmp_path):
+    """--init-from trains a finished LLC further: the step counter, curriculum level and learning
+    curve carry over, the budget counts the carried steps, and the source is a recorded input."""
+    root, base = smoke_llc
+    art = train_llc.run(opts(tmp_path, "ppo.total_timesteps=512"), init_from=str(base.path))
+    assert art.metrics["env_steps"] == 512
+    assert art.manifest["inputs"]["init"]["id"] == base.id and art.id != base.id
+    assert art.metrics["curriculum_level"] >= base.metrics["curriculum_level"]
+    steps = [int(r.split(",")[0]) for r in (art.path / "learning_curve.csv").read_text().splitlines()[1:]]
+    base_steps = [int(r.split(",")[0]) for r in (base.path / "learning_curve.csv").read_text().splitlines()[1:]]
+    assert steps[: len(base_steps)] == base_steps and steps[-1] == 512
+    assert f"--init-from {base.id}" in (art.path / "log.txt").read_text()
+    with pytest.raises(PakeError, match="--init-from .* leaves nothing to train"):
+        train_llc.run(opts(tmp_path), init_from=str(base.path))
+    with pytest.raises(PakeError, match="no-such-llc"):
+        train_llc.run(opts(tmp_path, "ppo.total_timesteps=512"), init_from="no-such-llc")

@@ -23,7 +23,7 @@ def make_vec_env(env_fn: Callable[[int], gym.Env], ppo: PPOConfig, seed: int, no
     venv.seed(seed)
     if norm_path is not None:
         norm = VecNormalize.load(str(norm_path), venv)
-        norm.training = True
+        norm.training, norm.gamma = True, ppo.gamma  # the return scale follows this run's discount
         return norm
     return VecNormalize(venv, norm_obs=True, norm_reward=ppo.norm_reward, clip_obs=ppo.clip_obs, gamma=ppo.gamma)
 
@@ -70,6 +70,8 @@ def load_model(path: Path, venv, tb_dir: Path | None, ppo: PPOConfig | None = No
             "n_steps": ppo.n_steps,
             "batch_size": ppo.batch_size,
             "n_epochs": ppo.n_epochs,
+            "gamma": ppo.gamma,
+            "gae_lambda": ppo.gae_lambda,
             "ent_coef": ppo.ent_coef,
             "target_kl": ppo.target_kl,
         }
