@@ -80,6 +80,15 @@ def eval_llc(
         Optional[Path], typer.Option("--out", help="Output folder [default: <artifacts>/reports/eval-llc-<id>].")
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON on stdout.")] = False,
+    curriculum: Annotated[
+        float,
+        typer.Option(
+            "--curriculum",
+            metavar="LAMBDA",
+            help="Sample commands from the ranges at this curriculum factor (1 = the paper's full ranges; "
+            "a training run's λ_c shows how it does on the ranges it has seen).",
+        ),
+    ] = 1.0,
 ) -> None:
     """Evaluate an LLC: tracking errors (after 2 s settling), fall rate and power over seeded episodes."""
     import json
@@ -90,7 +99,7 @@ def eval_llc(
     from stages.eval_llc import evaluate
 
     store = ArtifactStore(o.artifacts_root(artifacts_dir))
-    res = evaluate(llc, store, robot, episodes, seed or 0, workers, commands, out_dir, err)
+    res = evaluate(llc, store, robot, episodes, seed or 0, workers, commands, out_dir, err, curriculum)
     if as_json:
         print(json.dumps(res))
         return

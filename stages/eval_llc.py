@@ -24,6 +24,7 @@ from pake.eval.metrics import summarize as stats
 from pake.llc.commands_file import load_commands
 from pake.llc.env import LLCEnv, LLCEnvConfig
 from pake.mdp.commands import Commands, CommandSampler
+from pake.mdp.curriculum import progress
 from pake.rl.frozen import FrozenPolicy
 from pake.robot import load_spec
 
@@ -86,12 +87,18 @@ def evaluate(
     commands_file: Path | None,
     out_dir: Path | None,
     console,
+    curriculum: float = 1.0,
 ) -> dict:
+    """``curriculum``: sample the commands from the ranges at this curriculum factor λ_c (1: the
+    paper's full ranges, the evaluation distribution; lower: how a policy does on the ranges it
+    has been trained on so far)."""
     if episodes <= 0:
         raise PakeError(f"--episodes {episodes}: expected a positive number")
     spec = load_spec(robot)
     llc_dir, llc_cfg = resolve_llc(llc_ref, store, spec.hash)
     env_cfg = from_dict(LLCEnvConfig, llc_cfg["env"], source=f"llc {llc_dir} config:")
+    if not env_cfg.curriculum.initial <= curriculum <= 1.0:
+        raise PakeError(f"--curriculum {curriculum}: expected λ_c in [{env_cfg.curriculum.initial}, 1]")
     # Full command ranges, uniformly (no standing share): the evaluation distribution.
     env_cfg = replace(env_cfg, commands=replace(env_cfg.commands, standing_prob=0.0))
     sampler = CommandSampler(spec, env_cfg.commands)
@@ -100,7 +107,8 @@ def evaluate(
         episodes = len(cmds)
     else:
         rng = np.random.default_rng(seed)
-        cmds = [sampler.sample(rng, progress=1.0) for _ in range(episodes)]
+        u = progress(env_cfg.curriculum, curriculum)
+        cmds = [sampler.sample(rng, progress=u) for _ in range(episodes)]
     items = [(i, seed * 100_003 + i, c) for i, c in enumerate(cmds)]
     jobs = [(llc_dir, robot, env_cfg, items[w::workers], 0) for w in range(workers) if items[w::workers]]
     console.print(
@@ -118,7 +126,11 @@ def evaluate(
         "llc": llc_dir.name,
         "episodes": episodes,
         "seed": seed,
-        "commands": str(commands_file) if commands_file else "uniform over the full command ranges",
+        "commands": str(commands_file)
+        if commands_file
+        else "uniform over the full command ranges"
+        if curriculum == 1.0
+        else f"uniform over the command ranges at curriculum factor {curriculum}",
         "settle_s": env_cfg.settle_s,
         "episode_s": env_cfg.episode_s,
         "errors": {k: {**stats(np.array([r[f"err_{k}"] for r in records], float)), "unit": UNITS[k]} for k in ERRORS},

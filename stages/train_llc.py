@@ -130,7 +130,9 @@ def run(opts: StageOptions, resume: bool = False, init_from: str | None = None) 
         state = load_checkpoint_state(root)
         stage.log(f"--resume: continuing the run shipped in {shipped}")
     if resume and state is None:
-        stage.log("--resume: no checkpoint in the partial directory; starting from scratch")
+        stage.log(
+            f"--resume: no checkpoint in the partial directory; starting from {'--init-from' if init else 'scratch'}"
+        )
     torch.set_num_threads(cfg.ppo.torch_threads)
     p = cfg.ppo
     batch = p.n_envs * p.n_steps

@@ -249,6 +249,26 @@ def test_eval_llc_commands_file_and_bad_input(smoke_llc, tmp_path):
         evaluate("no-such-llc", store, str(SPEC.path), 1, 0, 1, None, None, quiet)
     with pytest.raises(PakeError, match="--episodes 0"):
         evaluate(art.id, store, str(SPEC.path), 0, 0, 1, None, None, quiet)
+    with pytest.raises(PakeError, match=r"--curriculum 1.5: expected λ_c in \[0.3, 1\]"):
+        evaluate(art.id, store, str(SPEC.path), 1, 0, 1, None, None, quiet, curriculum=1.5)
+
+
+def test_eval_llc_at_a_curriculum_factor_samples_the_narrower_ranges(smoke_llc, tmp_path):
+    """--curriculum λ draws the commands from the ranges a training run has reached (λ_0: the
+    start box), the same seed drawing the same episodes."""
+    import csv
+
+    from pake.artifacts import ArtifactStore
+    from stages.eval_llc import evaluate
+
+    root, art = smoke_llc
+    store, quiet = ArtifactStore(root), Console(file=io.StringIO())
+    res = evaluate(art.id, store, str(SPEC.path), 6, 0, 1, None, tmp_path / "e", quiet, curriculum=0.3)
+    assert "curriculum factor 0.3" in res["commands"]
+    with open(tmp_path / "e" / "episodes.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert all(-0.3 <= float(r["vx"]) <= 0.6 and abs(float(r["wz"])) <= 0.3 for r in rows)
+    assert all(0.42 <= float(r["h"]) <= 0.5 for r in rows)
 
 
 def test_batch_size_must_divide_the_rollout(tmp_path):

@@ -65,4 +65,9 @@ def plot_run(directory: Path, out_dir: Path | None = None) -> list[Path]:
     csvs = sorted(Path(directory).glob("learning_curve*.csv"))
     if not csvs:
         raise PakeError(f"{directory}: no learning_curve*.csv (not a training run, or no iteration finished yet)")
-    return [plot_curve(c, (out_dir or c.parent) / (c.stem + ".png"), f"{Path(directory).name}: {c.stem}") for c in csvs]
+    return [
+        plot_curve(
+            c, (out_dir or c.parent) / (c.stem + ".png"), f"{Path(directory).name.removeprefix('.partial-')}: {c.stem}"
+        )
+        for c in csvs
+    ]
