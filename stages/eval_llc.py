@@ -77,6 +77,12 @@ def _run_episodes(job: tuple) -> list[dict]:
     return records
 
 
+def _ranges_label(curriculum: float) -> str:
+    if curriculum == 1.0:
+        return "uniform over the full command ranges"
+    return f"uniform over the command ranges at curriculum factor {curriculum}"
+
+
 def evaluate(
     llc_ref: str,
     store: ArtifactStore,
@@ -126,11 +132,7 @@ def evaluate(
         "llc": llc_dir.name,
         "episodes": episodes,
         "seed": seed,
-        "commands": str(commands_file)
-        if commands_file
-        else "uniform over the full command ranges"
-        if curriculum == 1.0
-        else f"uniform over the command ranges at curriculum factor {curriculum}",
+        "commands": str(commands_file) if commands_file else _ranges_label(curriculum),
         "settle_s": env_cfg.settle_s,
         "episode_s": env_cfg.episode_s,
         "errors": {k: {**stats(np.array([r[f"err_{k}"] for r in records], float)), "unit": UNITS[k]} for k in ERRORS},
