@@ -43,7 +43,8 @@ knf: $(STAMPS)/knf
 $(STAMPS)/knf: $(STAMPS)/dataset $(CORE)
 	$(PAKE) train-knf $(STAGE) --dataset $$(cat $(STAMPS)/dataset) --resume --stamp $@
 
-# The LLC trains for hours at the local profile; --resume continues an interrupted run.
+# The LLC trains for hours at the local profile, in legs (LEGS in stages/train_llc.py);
+# --resume continues an interrupted run, shipped legs count as built.
 llc: $(STAMPS)/llc
 $(STAMPS)/llc: $(BIN)/.installed $(ROBOT) $(CORE)
 	$(PAKE) train-llc $(STAGE) --resume --stamp $@

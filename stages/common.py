@@ -52,14 +52,25 @@ def robot_record(spec: RobotSpec) -> dict:
 class StageRun:
     """One run of a stage producing ``kind/<id>``: up-to-date check, building, logging."""
 
-    def __init__(self, kind: str, config: Any, opts: StageOptions, inputs: dict[str, Artifact] | None = None):
+    def __init__(
+        self,
+        kind: str,
+        config: Any,
+        opts: StageOptions,
+        inputs: dict[str, Artifact] | None = None,
+        input_ids: dict[str, str] | None = None,
+    ):
+        """``input_ids`` instead of ``inputs``: the id (and up-to-date check) of a run whose
+        inputs are known by id only; such a run cannot be committed."""
         self.kind, self.config, self.opts = kind, config, opts
         self.console = opts.console
         self.inputs = inputs or {}
         self.config_dict = to_dict(config)
         self.spec = load_spec(self.config_dict["robot"])
         self.store = ArtifactStore(opts.artifacts_dir)
-        self.id = artifact_id(opts.profile, self.config_dict, {k: a.id for k, a in self.inputs.items()}, self.spec.hash)
+        ids = {k: a.id for k, a in self.inputs.items()} if inputs else dict(input_ids or {})
+        self.by_id_only = not inputs and bool(input_ids)
+        self.id = artifact_id(opts.profile, self.config_dict, ids, self.spec.hash)
         self.builder: ArtifactBuilder | None = None
         self.t0 = time.perf_counter()
 
@@ -69,6 +80,8 @@ class StageRun:
 
     def begin(self, fresh: bool | None = None) -> ArtifactBuilder:
         """Open the partial directory; ``fresh`` (default: ``--force``) discards earlier work."""
+        if self.by_id_only:
+            raise PakeError(f"{self.kind} {self.id}: its inputs are known by id only; it cannot be built")
         fresh = self.opts.force if fresh is None else fresh
         self.builder = self.store.begin(self.kind, self.id, fresh=fresh)
         self.log(f"{self.kind} {self.id}: building in {self.builder.dir}")

@@ -32,10 +32,10 @@ ERRORS = ("vel_xy", "yaw_rate", "height", "roll", "pitch")
 UNITS = {"vel_xy": "m/s", "yaw_rate": "rad/s", "height": "m", "roll": "rad", "pitch": "rad"}
 
 
-def resolve_llc(ref: str, store: ArtifactStore, robot_hash: str) -> tuple[Path, dict]:
-    """An LLC artifact (id or path, hash-checked) → its directory and resolved config."""
+def resolve_llc(ref: str, store: ArtifactStore, robot_hash: str) -> tuple[str, Path, dict]:
+    """An LLC artifact (id or path, hash-checked) → its id, directory and resolved config."""
     art = store.load(ref, "llc", robot_hash=robot_hash)
-    return art.path, art.config
+    return art.id, art.path, art.config
 
 
 def _run_episodes(job: tuple) -> list[dict]:
@@ -101,7 +101,7 @@ def evaluate(
     if episodes <= 0:
         raise PakeError(f"--episodes {episodes}: expected a positive number")
     spec = load_spec(robot)
-    llc_dir, llc_cfg = resolve_llc(llc_ref, store, spec.hash)
+    llc_id, llc_dir, llc_cfg = resolve_llc(llc_ref, store, spec.hash)
     env_cfg = from_dict(LLCEnvConfig, llc_cfg["env"], source=f"llc {llc_dir} config:")
     if not env_cfg.curriculum.initial <= curriculum <= 1.0:
         raise PakeError(f"--curriculum {curriculum}: expected λ_c in [{env_cfg.curriculum.initial}, 1]")
@@ -117,9 +117,7 @@ def evaluate(
         cmds = [sampler.sample(rng, progress=u) for _ in range(episodes)]
     items = [(i, seed * 100_003 + i, c) for i, c in enumerate(cmds)]
     jobs = [(llc_dir, robot, env_cfg, items[w::workers], 0) for w in range(workers) if items[w::workers]]
-    console.print(
-        f"evaluating {llc_dir.name}: {episodes} episodes of {env_cfg.episode_s:.0f} s on {len(jobs)} worker(s)"
-    )
+    console.print(f"evaluating llc {llc_id}: {episodes} episodes of {env_cfg.episode_s:.0f} s on {len(jobs)} worker(s)")
     if len(jobs) == 1:
         results = [_run_episodes(jobs[0])]
     else:
@@ -129,7 +127,7 @@ def evaluate(
     records = sorted((r for group in results for r in group), key=lambda r: r["episode"])
     trace = next(r.pop("trace") for r in records if "trace" in r)
     summary = {
-        "llc": llc_dir.name,
+        "llc": llc_id,
         "episodes": episodes,
         "seed": seed,
         "commands": str(commands_file) if commands_file else _ranges_label(curriculum),
@@ -139,7 +137,7 @@ def evaluate(
         "fall_rate": float(np.mean([r["fell"] for r in records])),
         "power_w": stats(np.array([r["power"] for r in records], float)),
     }
-    out_dir = out_dir or store.root / "reports" / f"eval-llc-{llc_dir.name}"
+    out_dir = out_dir or store.root / "reports" / f"eval-llc-{llc_id}"
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "eval_llc.json").write_text(json.dumps(summary, indent=2) + "\n")
     with open(out_dir / "episodes.csv", "w", newline="") as f:

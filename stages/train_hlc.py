@@ -73,7 +73,7 @@ PROFILES = {
         **{f"llc_ppo.{k}": v for k, v in _SMOKE_PPO.items()},
     },
     # The paper spends ≈ 1/9 of the LLC's budget here (1 B vs 9 B steps, Sec. IV-A); the local
-    # LLC has 10 M, so 2 × (1 M HLC + 0.5 M LLC) steps.
+    # LLC has 26 M, so ≈ 3 M: 2 × (1 M HLC + 0.5 M LLC) steps.
     "local": {"phases": 2, "hlc_steps": 1_000_000, "llc_steps": 500_000},
     # The paper: ≈ 1 B env steps for HLC training + LLC fine-tuning (Sec. IV-A).
     "paper": {"phases": 20, "hlc_steps": 35_000_000, "llc_steps": 15_000_000},

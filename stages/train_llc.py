@@ -8,6 +8,7 @@ continues the step counter, the curriculum and the learning curve from the last 
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import shutil
@@ -76,6 +77,19 @@ PROFILES = {
 }
 
 
+# A profile's later legs: each continues the leg before (as ``--init-from`` would) with these
+# settings on top of the profile's and the user's. The local LLC was trained so across sessions:
+# 10 M steps with the tracking gate at 0.65, which held λ_c near 0.6 for its last 6 M steps,
+# then on to 20 M with the gate at 0.6 so that the curriculum reaches the full ranges (λ_c ≈ 1
+# from 18 M on), then on to 26 M on the full ranges.
+LEGS: dict[str, list[dict]] = {
+    "local": [
+        {"ppo.total_timesteps": 20_000_000, "env.curriculum.gate_tracking": 0.6},
+        {"ppo.total_timesteps": 26_000_000, "env.curriculum.gate_tracking": 0.6},
+    ],
+}
+
+
 def curriculum_gate(env: LLCEnvConfig, summary: dict) -> bool:
     """The curriculum advances while recent episodes track velocity and stay upright."""
     scale = env.rewards.velocity_tracking
@@ -116,6 +130,33 @@ def warm_start(opts: StageOptions, cfg: LLCTrainConfig, ref: str) -> Artifact:
 
 
 def run(opts: StageOptions, resume: bool = False, init_from: str | None = None) -> Artifact:
+    """The profile's run and then its later legs (:data:`LEGS`); with ``init_from`` only the one
+    run continuing that LLC. Each leg is an artifact of its own; training starts after the latest
+    leg that is built or shipped, so a shipped last leg needs none of the earlier ones."""
+    if init_from is not None:
+        return run_leg(opts, resume, init_from)
+    legs = [opts] + [
+        dataclasses.replace(opts, overrides=[*opts.overrides, *(f"{k}={v}" for k, v in leg.items())])
+        for leg in LEGS.get(opts.profile, [])
+    ]
+    stages: list[StageRun] = []
+    for leg in legs:
+        cfg = resolve_config(LLCTrainConfig, PROFILES, leg)
+        stages.append(StageRun(KIND, cfg, leg, input_ids={"init": stages[-1].id} if stages else None))
+    art, start = None, 0
+    for k in reversed(range(len(stages))):
+        if (art := stages[k].existing() or stages[k].shipped()) is not None:
+            stages[k].console.print(f"[green]llc {art.id} (leg {k + 1} of {len(legs)}) is up to date[/] ({art.path})")
+            start = k + 1
+            break
+    if art is None:
+        art, start = run_leg(legs[0], resume), 1
+    for leg in legs[start:]:
+        art = run_leg(leg, resume, str(art.path))
+    return art
+
+
+def run_leg(opts: StageOptions, resume: bool = False, init_from: str | None = None) -> Artifact:
     cfg: LLCTrainConfig = resolve_config(LLCTrainConfig, PROFILES, opts)
     init = warm_start(opts, cfg, init_from) if init_from else None
     stage = StageRun(KIND, cfg, opts, {"init": init} if init else None)

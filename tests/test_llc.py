@@ -13,6 +13,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from rich.console import Console
 
+from pake.artifacts import ArtifactStore
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
 from pake.robot import load_spec
@@ -322,6 +323,25 @@ def test_a_shipped_finished_llc_counts_as_built(smoke_llc, tmp_path):
     (shipped / "policy.zip").write_bytes(b"not a policy")
     with pytest.raises(PakeError, match="corrupted"):
         train_llc.run(opts(tmp_path))
+
+
+def test_a_profile_with_legs_continues_its_first_run(smoke_llc, tmp_path, monkeypatch):
+    """A profile's later legs each continue the leg before (as --init-from); the first leg is
+    the profile's plain run, found up to date here, and each leg's settings win over --set."""
+    root, base = smoke_llc
+    shutil.copytree(base.path, tmp_path / "llc" / base.id)
+    monkeypatch.setitem(train_llc.LEGS, "smoke", [{"ppo.total_timesteps": 384}, {"ppo.total_timesteps": 512}])
+    art = train_llc.run(opts(tmp_path))
+    assert art.metrics["env_steps"] == 512 and art.config["ppo"]["total_timesteps"] == 512
+    middle = ArtifactStore(tmp_path).load(art.manifest["inputs"]["init"]["id"], "llc")
+    assert middle.metrics["env_steps"] == 384
+    assert middle.manifest["inputs"]["init"]["id"] == base.id
+    assert train_llc.run(opts(tmp_path)).id == art.id  # up to date: every leg by id
+    # A fresh store with only the last leg shipped: no earlier leg is needed (or trained).
+    fresh = tmp_path / "fresh"
+    shutil.copytree(art.path, fresh / "pretrained" / "llc-smoke")
+    assert train_llc.run(opts(fresh)).id == art.id
+    assert [d.name for d in (fresh / "llc").iterdir()] == [art.id]
 
 
 def test_init_from_continues_a_finished_llc(smoke_llc, tmp_path):
