@@ -176,8 +176,12 @@ class TrainingCallback(RolloutThreads):
         self.t_iter, self.steps_iter = now, self.num_timesteps
         s = self.summary()
         lam = self.curriculum(self.level)  # the factor this rollout was collected with
-        for k, v in s.items():
-            self.logger.record(f"{'terms' if k.startswith('term_') else 'episode'}/{k}", v)
+        # The first rollouts of a run hold only the episodes that ended early (falls): not worth a
+        # curve point until the window has about one episode per env.
+        plotted = s and len(self.episodes) >= min(self.training_env.num_envs, self.episodes.maxlen)
+        if plotted:
+            for k, v in s.items():
+                self.logger.record(f"{'terms' if k.startswith('term_') else 'episode'}/{k}", v)
         self.logger.record("train/curriculum", lam)
         self.logger.record("time/steps_per_s", rate)
         self.last_summary = {
@@ -189,7 +193,7 @@ class TrainingCallback(RolloutThreads):
         }
         if self.gate is None or (s and self.gate(s)):
             self.level += 1
-        if s:
+        if plotted:
             self._append_curve(self.last_summary)
         desc = f"{rate:,.0f} steps/s"
         if s:
