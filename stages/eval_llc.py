@@ -32,12 +32,6 @@ ERRORS = ("vel_xy", "yaw_rate", "height", "roll", "pitch")
 UNITS = {"vel_xy": "m/s", "yaw_rate": "rad/s", "height": "m", "roll": "rad", "pitch": "rad"}
 
 
-def resolve_llc(ref: str, store: ArtifactStore, robot_hash: str) -> tuple[str, Path, dict]:
-    """An LLC artifact (id or path, hash-checked) → its id, directory and resolved config."""
-    art = store.load(ref, "llc", robot_hash=robot_hash)
-    return art.id, art.path, art.config
-
-
 def _run_episodes(job: tuple) -> list[dict]:
     llc_dir, robot, env_cfg, items, trace_index = job
     import torch
@@ -101,8 +95,9 @@ def evaluate(
     if episodes <= 0:
         raise PakeError(f"--episodes {episodes}: expected a positive number")
     spec = load_spec(robot)
-    llc_id, llc_dir, llc_cfg = resolve_llc(llc_ref, store, spec.hash)
-    env_cfg = from_dict(LLCEnvConfig, llc_cfg["env"], source=f"llc {llc_dir} config:")
+    llc = store.load(llc_ref, "llc", robot_hash=spec.hash)  # id or path, hash-checked
+    llc_id, llc_dir = llc.id, llc.path
+    env_cfg = from_dict(LLCEnvConfig, llc.config["env"], source=f"llc {llc_dir} config:")
     if not env_cfg.curriculum.initial <= curriculum <= 1.0:
         raise PakeError(f"--curriculum {curriculum}: expected λ_c in [{env_cfg.curriculum.initial}, 1]")
     # Full command ranges, uniformly (no standing share): the evaluation distribution.

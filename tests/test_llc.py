@@ -212,7 +212,6 @@ def test_resume_continues_the_step_counter_and_curriculum(tmp_path, monkeypatch)
 
 
 def test_eval_llc_and_render_on_the_smoke_policy(smoke_llc, tmp_path):
-    from pake.artifacts import ArtifactStore
     from stages.eval_llc import evaluate
     from stages.render import render_llc
 
@@ -228,7 +227,6 @@ def test_eval_llc_and_render_on_the_smoke_policy(smoke_llc, tmp_path):
 
 
 def test_eval_llc_commands_file_and_bad_input(smoke_llc, tmp_path):
-    from pake.artifacts import ArtifactStore
     from stages.eval_llc import evaluate
 
     root, art = smoke_llc
@@ -259,7 +257,6 @@ def test_eval_llc_at_a_curriculum_factor_samples_the_narrower_ranges(smoke_llc, 
     start box), the same seed drawing the same episodes."""
     import csv
 
-    from pake.artifacts import ArtifactStore
     from stages.eval_llc import evaluate
 
     root, art = smoke_llc
