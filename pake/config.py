@@ -2,7 +2,9 @@
 
 A stage's config class holds the ``local`` defaults; each profile is a dict of dotted-key
 overrides on top of them. The resolved config (profile + ``--set``) is what an artifact records
-and what its id hashes (DESIGN.md §2-3).
+and what its id hashes (DESIGN.md §2-3). A field added after artifacts were built is declared
+with :func:`added_field`: at its default it is left out of the id, so those artifacts (hours of
+training, shipped) keep their ids, while any other value makes a new one.
 """
 
 from __future__ import annotations
@@ -128,8 +130,28 @@ def resolve(cls: type[T], profiles: dict[str, dict[str, Any]], profile: str, ove
     return cfg
 
 
+ADDED = "pake_added"  # field metadata key set by added_field
+
+
+def added_field(default: Any) -> Any:
+    """A config field added after artifacts were built; its default is the old behaviour."""
+    return dataclasses.field(default=default, metadata={ADDED: True})
+
+
 def to_dict(cfg: Any) -> dict:
     return dataclasses.asdict(cfg)
+
+
+def id_dict(cfg: Any) -> dict:
+    """:func:`to_dict` without the :func:`added_field` fields that are at their default: what
+    an artifact id hashes."""
+    full, out = to_dict(cfg), {}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if f.metadata.get(ADDED) and value == f.default:
+            continue
+        out[f.name] = id_dict(value) if dataclasses.is_dataclass(value) else full[f.name]
+    return out
 
 
 def from_dict(cls: type[T], data: dict, source: str = "config") -> T:

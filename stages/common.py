@@ -18,7 +18,7 @@ from rich.table import Table
 
 from pake.artifacts import Artifact, ArtifactBuilder, ArtifactStore, artifact_id
 from pake.artifacts.store import MANIFEST, read_manifest
-from pake.config import resolve, to_dict
+from pake.config import id_dict, resolve, to_dict
 from pake.errors import PakeError
 from pake.robot import RobotSpec, load_spec
 from pake.robot.spec import REPO_ROOT
@@ -70,7 +70,7 @@ class StageRun:
         self.store = ArtifactStore(opts.artifacts_dir)
         ids = {k: a.id for k, a in self.inputs.items()} if inputs else dict(input_ids or {})
         self.by_id_only = not inputs and bool(input_ids)
-        self.id = artifact_id(opts.profile, self.config_dict, ids, self.spec.hash)
+        self.id = artifact_id(opts.profile, id_dict(config), ids, self.spec.hash)
         self.builder: ArtifactBuilder | None = None
         self.t0 = time.perf_counter()
 

@@ -1,10 +1,14 @@
 """``pake train-hlc``: PPO in the KNF latent space, with the LLC fine-tuned alongside (Sec. III-D).
 
-Schedule (documented choice: alternating phases): each phase first trains the HLC for
-``hlc_steps`` env steps with the current LLC frozen inside the system env, then fine-tunes the
-LLC for ``llc_steps`` with that HLC frozen inside — "both controllers designed to collaboratively
-achieve the same goal". The artifact holds the HLC (``hlc/``) and the fine-tuned LLC (``llc/``).
-``--resume`` continues after the last finished half-phase.
+Schedule (documented choice: alternating phases): each phase first fine-tunes the LLC for
+``llc_steps`` env steps with the current HLC frozen inside the system env (none yet: z = 0), then
+trains the HLC for ``hlc_steps`` with that LLC frozen inside — "both controllers designed to
+collaboratively achieve the same goal". LLC first because the pretrained LLC has seen only arm
+targets near the home posture (Sec. III-C.1) and falls often under the KNF's whole-workspace
+references; the HLC learns on an LLC that has adapted to them, and the last half-phase leaves
+the HLC trained against the final LLC. ``order`` swaps the two. The artifact holds the HLC
+(``hlc/``) and the fine-tuned LLC (``llc/``). ``--resume`` continues after the last finished
+half-phase.
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ class HLCTrainConfig:
     phases: int = 4
     hlc_steps: int = 2_000_000  # per phase
     llc_steps: int = 1_000_000  # per phase
+    order: tuple[str, str] = ("llc", "hlc")  # which controller trains first in each phase
     hlc_ppo: PPOConfig = field(default_factory=lambda: PPOConfig(log_std_init=-0.5, ent_coef=0.001))
     llc_ppo: PPOConfig = field(  # γ as in the LLC's pretraining (100 Hz)
         default_factory=lambda: PPOConfig(learning_rate=1e-4, lr_final=5e-5, ent_coef=0.0, gamma=0.995)
@@ -57,6 +62,8 @@ class HLCTrainConfig:
                 raise PakeError(
                     f"{name}.batch_size={p.batch_size}: must divide n_envs × n_steps = {p.n_envs * p.n_steps}"
                 )
+        if sorted(self.order) != ["hlc", "llc"]:
+            raise PakeError(f"order={list(self.order)}: expected 'hlc' and 'llc', once each")
         if self.phases <= 0:
             raise PakeError(f"phases={self.phases}: expected at least 1")
 
@@ -73,8 +80,10 @@ PROFILES = {
         **{f"llc_ppo.{k}": v for k, v in _SMOKE_PPO.items()},
     },
     # The paper spends ≈ 1/9 of the LLC's budget here (1 B vs 9 B steps, Sec. IV-A); the local
-    # LLC has 26 M, so ≈ 3 M: 2 × (1 M HLC + 0.5 M LLC) steps.
-    "local": {"phases": 2, "hlc_steps": 1_000_000, "llc_steps": 500_000},
+    # LLC has 26 M, so ≈ 3 M learner steps: 2 × (1 M LLC + 0.75 M HLC) (5 M simulation steps).
+    # The LLC's share is larger than the paper's: adapting to the KNF's references is what the
+    # pretrained LLC lacks most (see the module docstring).
+    "local": {"phases": 2, "hlc_steps": 750_000, "llc_steps": 1_000_000},
     # The paper: ≈ 1 B env steps for HLC training + LLC fine-tuning (Sec. IV-A).
     "paper": {"phases": 20, "hlc_steps": 35_000_000, "llc_steps": 15_000_000},
 }
@@ -158,7 +167,7 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
     wall = state.get("wall_s", 0.0)
     with stage.progress() as progress:
         for phase in range(cfg.phases):
-            for part in ("hlc", "llc"):
+            for part in cfg.order:
                 key = f"{phase}:{part}"
                 if key in state["done"]:
                     continue
@@ -170,7 +179,7 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
                     fn = functools.partial(env_fn, str(llc_dir), None, "hlc")
                     norm = hlc_dir / NORMALIZER_FILE if has_hlc else None
                 else:
-                    fn = functools.partial(env_fn, None, str(hlc_dir), "llc")
+                    fn = functools.partial(env_fn, None, str(hlc_dir) if has_hlc else None, "llc")
                     norm = llc_dir / NORMALIZER_FILE
                 stage.log(f"phase {phase + 1}/{cfg.phases}: training the {part.upper()} for {steps:,} steps")
                 venv = make_vec_env(fn, p, seed, norm)
@@ -178,7 +187,7 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
                     if part == "llc":
                         model = load_model(llc_dir / POLICY_FILE, venv, root / "tb", ppo=p)
                     elif has_hlc:
-                        model = load_model(hlc_dir / POLICY_FILE, venv, root / "tb")
+                        model = load_model(hlc_dir / POLICY_FILE, venv, root / "tb", overlap=p.overlap)
                     else:
                         model = build_model(p, cfg.seed, venv, root / "tb")
                     cb = train(

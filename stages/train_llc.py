@@ -196,7 +196,7 @@ def run_leg(opts: StageOptions, resume: bool = False, init_from: str | None = No
         if warm:
             model = load_init_model(policy, venv, root / "tb", p, init.id)
         elif state:
-            model = load_model(policy, venv, root / "tb")
+            model = load_model(policy, venv, root / "tb", overlap=p.overlap)
             if model.num_timesteps != state["num_timesteps"]:
                 raise PakeError(
                     f"{ck}: checkpoint is inconsistent (model at {model.num_timesteps:,} steps, state at "

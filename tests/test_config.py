@@ -183,3 +183,28 @@ def test_optional_fields_are_typed():
     assert resolve(Cfg, {}, "local", ["limit=none"]).limit is None
     with pytest.raises(PakeError, match="--set limit"):
         resolve(Cfg, {}, "local", ["limit=abc"])
+
+
+def test_an_added_field_at_its_default_leaves_the_artifact_id_unchanged():
+    from pake.artifacts import artifact_id
+    from pake.config import added_field, id_dict
+
+    @dataclass
+    class Old:
+        a: int = 1
+
+    @dataclass
+    class New:
+        a: int = 1
+        flag: bool = added_field(False)
+
+    @dataclass
+    class Stage:
+        inner: New = field(default_factory=New)
+
+    old = {"inner": to_dict(Old())}
+    assert id_dict(Stage()) == old  # artifacts built before the field keep their ids
+    assert to_dict(Stage())["inner"]["flag"] is False  # ...while manifests record it
+    changed = Stage(New(flag=True))
+    assert id_dict(changed) == to_dict(changed)
+    assert artifact_id("local", id_dict(changed), {}, "h") != artifact_id("local", old, {}, "h")

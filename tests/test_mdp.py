@@ -268,6 +268,22 @@ def test_command_ranges_widen_to_the_paper_ranges():
     assert full[:, 0].max() > 1.5 and full[:, 3].min() < 0.33  # reaches vx 2 m/s and h 0.3 m
 
 
+def test_arm_targets_near_home_or_over_the_whole_arm_range():
+    def arms(prob: float, seed: int = 0) -> np.ndarray:
+        sampler = CommandSampler(SPEC, CommandRanges(arm_uniform_prob=prob))
+        rng = np.random.default_rng(seed)
+        return np.array([sampler.sample(rng, 1.0).arm for _ in range(400)])
+
+    home, wide, mixed = arms(0.0), arms(1.0), arms(0.5)
+    low, high = SPEC.ref_low[3:], SPEC.ref_high[3:]
+    assert np.all(np.abs(home - SPEC.nominal_arm) < 5 * 0.15 + 1e-9)
+    assert np.all((low <= wide) & (wide <= high))
+    assert np.all(wide.std(axis=0) > 0.25 * (high - low))  # ≈ 0.29 of the range for a uniform
+    far = np.any(np.abs(mixed - SPEC.nominal_arm) > 1.0, axis=1).mean()
+    assert 0.25 < far < 0.6  # about half the episodes
+    assert np.array_equal(arms(0.0, seed=5), arms(0.0, seed=5))
+
+
 def test_ee_target_is_fk_of_the_partial_reference():
     sampler = CommandSampler(SPEC, CommandRanges())
     cmd = sampler.sample(np.random.default_rng(3), 1.0)

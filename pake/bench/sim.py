@@ -3,11 +3,14 @@
 raw   — SimWorld.step only (5 × stepSimulation + explicit PD) for the standing robot;
 env   — the full LLC env step (physics + sensing + observations + rewards), one process;
 vec   — BatchedSubprocVecEnv over ``workers`` processes, random actions;
-ppo   — SB3 PPO training end to end (rollouts + updates) with the local-profile settings.
+ppo   — PPO training end to end (rollouts + updates) with the local-profile settings, with
+        double-buffered rollouts (``ppo.overlap``, pake.rl.rollout) and, for comparison, with
+        SB3's serial rollout loop (``ppo_serial_*``), run one after the other.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 
@@ -51,11 +54,9 @@ def _time_phases(model) -> dict[str, float]:
 def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) -> dict:
     from pake.bench.report import result
     from pake.llc.env import LLCEnv, LLCEnvConfig
-    from pake.rl.callbacks import RolloutThreads
-    from pake.rl.training import build_model, make_vec_env
     from pake.rl.vec_env import BatchedSubprocVecEnv
     from pake.sim.world import SimWorld, WorldConfig
-    from stages.train_llc import LLCTrainConfig, env_fn, make_env
+    from stages.train_llc import LLCTrainConfig, make_env
 
     spec = load_spec()
     torch.set_num_threads(1)
@@ -89,30 +90,47 @@ def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) ->
     cfg = LLCTrainConfig()
     cfg.ppo.n_envs, cfg.ppo.n_workers = n_envs, workers
     cfg.ppo.batch_size = min(cfg.ppo.batch_size, n_envs * cfg.ppo.n_steps)
-    torch.set_num_threads(cfg.ppo.torch_threads)
-    venv = make_vec_env(env_fn(cfg), cfg.ppo, cfg.seed)
-    try:
-        model = build_model(cfg.ppo, cfg.seed, venv, tb_dir=None)
-        per_iter = cfg.ppo.n_envs * cfg.ppo.n_steps
-        model.learn(per_iter)  # warm-up iteration (first rollout, allocator, threads)
-        split = _time_phases(model)
-        t0 = time.perf_counter()
-        model.learn(per_iter * ppo_iterations, reset_num_timesteps=False, callback=RolloutThreads())
-        ppo_rate = per_iter * ppo_iterations / (time.perf_counter() - t0)
-    finally:
-        venv.close()
+    per_iter = cfg.ppo.n_envs * cfg.ppo.n_steps
+    ppo = {overlap: _bench_ppo(cfg, overlap, ppo_iterations) for overlap in (False, True)}
 
     metrics = {
         "raw_steps_per_s": round(raw),
         "env_steps_per_s": round(env_rate),
         "vec_env_steps_per_s": round(vec_rate),
-        "ppo_steps_per_s": round(ppo_rate),
+        "ppo_steps_per_s": round(ppo[True]["rate"]),
+        "ppo_serial_steps_per_s": round(ppo[False]["rate"]),
         "n_envs": n_envs,
         "workers": workers,
         "ppo_rollout": per_iter,
         "ppo_epochs": cfg.ppo.n_epochs,
         # where an iteration's time goes: collecting the rollout (env steps + inference) vs updating
-        "ppo_rollout_s_per_iter": round(split["rollout"] / ppo_iterations, 2),
-        "ppo_update_s_per_iter": round(split["update"] / ppo_iterations, 2),
+        **{
+            f"ppo{tag}_{k}_s_per_iter": ppo[o][k]
+            for o, tag in ((True, ""), (False, "_serial"))
+            for k in ("rollout", "update")
+        },
     }
-    return result("sim", metrics, {"env_vs_raw": round(env_rate / raw, 3)}, TARGETS)
+    ratios = {"env_vs_raw": round(env_rate / raw, 3), "ppo_vs_serial": round(ppo[True]["rate"] / ppo[False]["rate"], 3)}
+    return result("sim", metrics, ratios, TARGETS)
+
+
+def _bench_ppo(cfg, overlap: bool, iterations: int) -> dict[str, float]:
+    """Env steps per second of PPO training and an iteration's rollout / update seconds."""
+    from pake.rl.callbacks import RolloutThreads
+    from pake.rl.training import build_model, make_vec_env
+    from stages.train_llc import env_fn
+
+    ppo = dataclasses.replace(cfg.ppo, overlap=overlap)
+    torch.set_num_threads(ppo.torch_threads)
+    venv = make_vec_env(env_fn(cfg), ppo, cfg.seed)
+    try:
+        model = build_model(ppo, cfg.seed, venv, tb_dir=None)
+        per_iter = ppo.n_envs * ppo.n_steps
+        model.learn(per_iter)  # warm-up iteration (first rollout, allocator, threads)
+        split = _time_phases(model)
+        t0 = time.perf_counter()
+        model.learn(per_iter * iterations, reset_num_timesteps=False, callback=RolloutThreads())
+        rate = per_iter * iterations / (time.perf_counter() - t0)
+    finally:
+        venv.close()
+    return {"rate": rate, **{k: round(v / iterations, 2) for k, v in split.items()}}

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from pake.config import added_field
 from pake.kinematics import PartialChain
 from pake.kinematics.rotations import quat_to_matrix
 from pake.robot import RobotSpec
@@ -31,6 +32,10 @@ class CommandRanges:
     roll: tuple[Range, Range] = ((-0.05, 0.05), (-0.26, 0.26))
     pitch: tuple[Range, Range] = ((-0.05, 0.05), (-0.26, 0.26))
     arm_std: float = 0.15  # rad: arm nominal ~ N(home, σ²), clipped to the joint limits
+    # Share of episodes whose arm targets are uniform over the partial reference's arm ranges
+    # (the KNF dataset's) instead of near home. The KNF decodes such arm postures for the LLC; one
+    # pretrained near home only falls in 3 of 4 system-env episodes at z = 0 (train-hlc docs).
+    arm_uniform_prob: float = added_field(0.0)
     standing_prob: float = 0.1  # share of episodes with a zero velocity command
     standing_speed: float = 0.1  # |c_vel| below this counts as standing (reward factor s)
 
@@ -71,6 +76,8 @@ class CommandSampler:
         vel = np.zeros(3) if standing else np.array([rng.uniform(*lerp_range(x, u)) for x in (r.vx, r.vy, r.wz)])
         base = np.array([rng.uniform(*lerp_range(x, u)) for x in (r.height, r.roll, r.pitch)])
         arm = np.clip(self.spec.nominal_arm + rng.normal(0.0, r.arm_std, 6), self.arm_low, self.arm_high)
+        if r.arm_uniform_prob > 0.0 and rng.random() < r.arm_uniform_prob:  # no draw at 0: old runs replay
+            arm = rng.uniform(self.arm_low, self.arm_high)
         cmd = Commands(vel=vel, base=base, arm=arm, standing=bool(np.linalg.norm(vel) < r.standing_speed))
         self.set_ee_target(cmd)
         return cmd

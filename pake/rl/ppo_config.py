@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from pake.config import added_field
+
 
 @dataclass
 class PPOConfig:
@@ -29,3 +31,7 @@ class PPOConfig:
     clip_obs: float = 10.0
     checkpoint_every: int = 10  # PPO iterations between checkpoints
     torch_threads: int = 2
+    # Double-buffered rollouts (pake.rl.rollout): one half of the envs steps in the workers while
+    # the main process computes the other half's actions. Same data, different interleaving, so
+    # a run's figures differ from a serial one's: off for the runs it would change.
+    overlap: bool = added_field(False)

@@ -28,14 +28,21 @@ def make_vec_env(env_fn: Callable[[int], gym.Env], ppo: PPOConfig, seed: int, no
     return VecNormalize(venv, norm_obs=True, norm_reward=ppo.norm_reward, clip_obs=ppo.clip_obs, gamma=ppo.gamma)
 
 
-def build_model(ppo: PPOConfig, seed: int, venv, tb_dir: Path | None):
-    """SB3 PPO with the asymmetric actor-critic and a linear learning-rate decay."""
+def _algorithm(overlap: bool):
+    """SB3's PPO, or the same with double-buffered rollouts (``ppo.overlap``)."""
     from stable_baselines3 import PPO
 
+    from pake.rl.rollout import OverlappedPPO
+
+    return OverlappedPPO if overlap else PPO
+
+
+def build_model(ppo: PPOConfig, seed: int, venv, tb_dir: Path | None):
+    """SB3 PPO with the asymmetric actor-critic and a linear learning-rate decay."""
     from pake.rl.policy import AsymmetricActorCriticPolicy
 
     lr0, lr1 = ppo.learning_rate, ppo.lr_final
-    return PPO(
+    return _algorithm(ppo.overlap)(
         AsymmetricActorCriticPolicy,
         venv,
         learning_rate=lambda f: lr1 + (lr0 - lr1) * f,  # f: remaining progress 1 → 0
@@ -57,11 +64,9 @@ def build_model(ppo: PPOConfig, seed: int, venv, tb_dir: Path | None):
     )
 
 
-def load_model(path: Path, venv, tb_dir: Path | None, ppo: PPOConfig | None = None):
+def load_model(path: Path, venv, tb_dir: Path | None, ppo: PPOConfig | None = None, overlap: bool = False):
     """A saved PPO continuing on ``venv``; with ``ppo``, its rollout/update settings are applied
-    (fine-tuning a policy trained elsewhere)."""
-    from stable_baselines3 import PPO
-
+    (fine-tuning a policy trained elsewhere), and its ``overlap`` replaces the argument."""
     custom = {}
     if ppo is not None:
         lr0, lr1 = ppo.learning_rate, ppo.lr_final
@@ -75,7 +80,8 @@ def load_model(path: Path, venv, tb_dir: Path | None, ppo: PPOConfig | None = No
             "ent_coef": ppo.ent_coef,
             "target_kl": ppo.target_kl,
         }
-    model = PPO.load(path, env=venv, device="cpu", custom_objects=custom)
+    overlap = ppo.overlap if ppo is not None else overlap
+    model = _algorithm(overlap).load(path, env=venv, device="cpu", custom_objects=custom)
     model.tensorboard_log = str(tb_dir) if tb_dir is not None else None
     return model
 

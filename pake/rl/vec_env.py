@@ -55,6 +55,8 @@ class _Group:
         self.lengths = np.zeros(len(indices), dtype=np.int64)
         self.t0 = time.time()
         self.b = _views(blocks)
+        half = (len(indices) + 1) // 2
+        self.parts = [list(range(half)), list(range(half, len(indices)))]  # positions in self.envs
 
     def _write(self, i: int, obs: dict) -> None:
         for k, v in obs.items():
@@ -70,15 +72,19 @@ class _Group:
             infos.append(info)
         return infos
 
-    def step(self) -> list[dict]:
+    def step(self, part: int | None = None) -> list[dict]:
+        """Step the group's envs, or only those of ``part`` (see :meth:`BatchedSubprocVecEnv.step_part_async`)."""
         b = self.b
-        actions = [b["actions"][i] for i in self.indices]
+        js = range(len(self.envs)) if part is None else self.parts[part]
+        envs = [self.envs[j] for j in js]
+        actions = [b["actions"][self.indices[j]] for j in js]
         if self.step_many is not None:
-            results = self.step_many(self.envs, actions)
+            results = self.step_many(envs, actions)
         else:
-            results = [env.step(a) for env, a in zip(self.envs, actions)]
+            results = [env.step(a) for env, a in zip(envs, actions)]
         infos = []
-        for j, (env, i, (obs, rew, terminated, truncated, info)) in enumerate(zip(self.envs, self.indices, results)):
+        for j, env, (obs, rew, terminated, truncated, info) in zip(js, envs, results):
+            i = self.indices[j]
             b["rewards"][i] = rew
             self.returns[j] += rew
             self.lengths[j] += 1
@@ -102,6 +108,8 @@ class _Group:
         """Run one command from the main process; the return value is the reply."""
         if cmd == "step":
             return self.step()
+        if cmd == "step_part":
+            return self.step(data)
         if cmd == "reset":
             return self.reset(*data)
         mine = list(zip(self.envs, self.indices))
@@ -194,6 +202,13 @@ class BatchedSubprocVecEnv(VecEnv):
                 self.close()
                 raise
         self.groups = groups
+        # Two-part stepping: part 0 / 1 = the first / second half of every worker's envs (as
+        # _Group.parts), so that each worker has work in both parts.
+        halves = [
+            [int(i) for g in groups for i in g[: (len(g) + 1) // 2]],
+            [int(i) for g in groups for i in g[(len(g) + 1) // 2 :]],
+        ]
+        self.part_indices = [np.array(h, dtype=np.int64) for h in halves]
         super().__init__(n_envs, obs_space, act_space)  # after the workers: it queries their render_mode
 
     # ---- VecEnv API --------------------------------------------------------------------
@@ -236,6 +251,23 @@ class BatchedSubprocVecEnv(VecEnv):
             infos = [i for r in self.remotes for i in self._reply(r)]
         b = self.buffers
         return self._obs(), b["rewards"].copy(), b["dones"].copy(), infos
+
+    # ---- two-part stepping (double-buffered rollouts, pake.rl.rollout) -------------------
+    def step_part_async(self, part: int, actions: np.ndarray) -> None:
+        """Start stepping the envs of ``part`` (0 or 1) with ``actions`` (rows in part order); the
+        workers queue it behind the other part, so the main process can compute one part's
+        actions while the other part steps."""
+        if self.local is not None:
+            raise RuntimeError("two-part stepping needs worker processes (n_workers ≥ 1)")
+        self.buffers["actions"][self.part_indices[part]] = actions
+        for r in self.remotes:
+            r.send(("step_part", part))
+
+    def step_part_wait(self, part: int):
+        """(obs, rewards, dones, infos) of the envs of ``part``, in part order."""
+        infos = [i for r in self.remotes for i in self._reply(r)]
+        idx, b = self.part_indices[part], self.buffers
+        return {k: v[idx] for k, v in b["obs"].items()}, b["rewards"][idx], b["dones"][idx], infos
 
     def close(self) -> None:
         """Close every env; workers that are dead or do not answer are terminated."""
