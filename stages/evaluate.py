@@ -245,7 +245,7 @@ def write_outputs(root: Path, records: list[dict], table: dict, cfg: EvaluateCon
     (root / "report.md").write_text(
         f"# Evaluation report\n\n{cfg.episodes} episodes per method, seed {cfg.seed}, {cfg.episode_s:.0f} s each, errors "
         f"averaged after {cfg.settle_s:.0f} s of settling (heading frame). An episode that falls keeps its "
-        "pre-fall errors in Table I and does not count towards the feasible workspace.\n\n## Table I\n\n{markdown_table(table)}\n\n"
+        f"pre-fall errors in Table I and does not count towards the feasible workspace.\n\n## Table I\n\n{markdown_table(table)}\n\n"
         "## Error distributions\n\n![violin plot](violin.png)\n\n## Feasible workspace [m³]\n\n"
         f"| method | {' | '.join(names)} |\n|{' --- |' * (len(names) + 1)}\n{ws}\n"
     )

@@ -126,7 +126,8 @@ def test_evaluate_writes_table_i_and_report(pipeline):
     table = art.metrics["table"]
     assert set(table) == {"PAKE", "(-)HLC"}
     assert set(table["PAKE"]["errors"]) == {"ee_pos", "ee_ori", "vel_xy", "yaw_rate"}
-    assert "![violin plot](violin.png)" in (art.path / "report.md").read_text()
+    report = (art.path / "report.md").read_text()
+    assert "![violin plot](violin.png)" in report and (art.path / "table_i.md").read_text() in report
 
 
 def test_evaluate_lockstep_groups_change_no_episode(pipeline):

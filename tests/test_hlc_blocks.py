@@ -111,3 +111,14 @@ def test_bench_hlc_prints_the_design_contract(tmp_path):
     assert res["ratios"]["batched_vs_single"] == pytest.approx(
         m["batched_hlc_steps_per_s"] / m["single_hlc_steps_per_s"], rel=0.05
     )
+
+
+def test_learning_curve_draws_each_training_phase_as_its_own_line(tmp_path):
+    """The HLC stage's phases each count steps from 0; the plot must not join them."""
+    from pake.rl.curves import plot_curve, run_segments
+
+    assert run_segments([0.1, 0.2, 0.3, 0.1, 0.2]) == [(0, 3), (3, 5)]
+    assert run_segments([0.1, 0.2]) == [(0, 2)]
+    csv_path = tmp_path / "learning_curve_hlc.csv"
+    csv_path.write_text("steps,reward,fall_rate\n8192,1,0.9\n16384,2,0.8\n8192,3,0.7\n16384,4,0.6\n")
+    assert plot_curve(csv_path, tmp_path / "c.png").stat().st_size > 0

@@ -45,8 +45,12 @@ def plot_curve(csv_path: Path, out: Path, title: str | None = None) -> Path:
     rows = -(-len(panels) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False)
     steps = [s / 1e6 for s in data["steps"]]
+    runs = run_segments(steps)
     for ax, (key, name, unit) in zip(axes.flat, panels):
-        ax.plot(steps, data[key], lw=1.2)
+        for k, (a, b) in enumerate(runs):
+            ax.plot(steps[a:b], data[key][a:b], lw=1.2, label=f"phase {k + 1}" if len(runs) > 1 else None)
+        if len(runs) > 1:
+            ax.legend(fontsize=8)
         ax.set_title(f"{name} [{unit}]" if unit else name, fontsize=10)
         ax.set_xlabel("env steps [M]")
         ax.grid(alpha=0.3)
@@ -58,6 +62,13 @@ def plot_curve(csv_path: Path, out: Path, title: str | None = None) -> Path:
     fig.savefig(out, dpi=90)
     plt.close(fig)
     return out
+
+
+def run_segments(steps: list[float]) -> list[tuple[int, int]]:
+    """[start, end) row ranges of the training runs in one curve: the HLC stage's phases each
+    count their steps from 0 again, and are drawn as separate lines rather than joined."""
+    cuts = [0] + [i for i in range(1, len(steps)) if steps[i] < steps[i - 1]] + [len(steps)]
+    return list(zip(cuts, cuts[1:]))
 
 
 def plot_run(directory: Path, out_dir: Path | None = None) -> list[Path]:
