@@ -122,3 +122,14 @@ def test_learning_curve_draws_each_training_phase_as_its_own_line(tmp_path):
     csv_path = tmp_path / "learning_curve_hlc.csv"
     csv_path.write_text("steps,reward,fall_rate\n8192,1,0.9\n16384,2,0.8\n8192,3,0.7\n16384,4,0.6\n")
     assert plot_curve(csv_path, tmp_path / "c.png").stat().st_size > 0
+
+
+def test_training_order_is_configurable_and_checked():
+    from pake.config import resolve
+    from pake.errors import PakeError
+    from stages.train_hlc import PROFILES, HLCTrainConfig
+
+    assert resolve(HLCTrainConfig, PROFILES, "local", []).order == ("llc", "hlc")  # LLC first
+    assert resolve(HLCTrainConfig, PROFILES, "local", ['order=["hlc","llc"]']).order == ("hlc", "llc")
+    with pytest.raises(PakeError, match="order"):
+        resolve(HLCTrainConfig, PROFILES, "local", ['order=["llc","llc"]'])
