@@ -92,6 +92,15 @@ def eval_llc(
             "a training run's λ_c shows how it does on the ranges it has seen).",
         ),
     ] = 1.0,
+    arm_uniform_prob: Annotated[
+        float,
+        typer.Option(
+            "--arm-uniform-prob",
+            metavar="P",
+            help="Share of episodes with arm targets uniform over the arm's reference ranges (0 = near the "
+            "home posture, the paper's LLC commands; 1 = the whole arm workspace, what the KNF decodes).",
+        ),
+    ] = 0.0,
 ) -> None:
     """Evaluate an LLC: tracking errors (after 2 s settling), fall rate and power over seeded episodes."""
     import json
@@ -102,7 +111,9 @@ def eval_llc(
     from stages.eval_llc import evaluate
 
     store = ArtifactStore(o.artifacts_root(artifacts_dir))
-    res = evaluate(llc, store, robot, episodes, seed or 0, workers, commands, out_dir, err, curriculum)
+    res = evaluate(
+        llc, store, robot, episodes, seed or 0, workers, commands, out_dir, err, curriculum, arm_uniform_prob
+    )
     if as_json:
         print(json.dumps(res))
         return

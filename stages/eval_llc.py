@@ -88,12 +88,16 @@ def evaluate(
     out_dir: Path | None,
     console,
     curriculum: float = 1.0,
+    arm_uniform_prob: float = 0.0,
 ) -> dict:
     """``curriculum``: sample the commands from the ranges at this curriculum factor λ_c (1: the
     paper's full ranges, the evaluation distribution; lower: how a policy does on the ranges it
-    has been trained on so far)."""
+    has been trained on so far). ``arm_uniform_prob``: the share of episodes with arm targets
+    over the whole arm range (whatever the LLC was trained with, so that LLCs compare)."""
     if episodes <= 0:
         raise PakeError(f"--episodes {episodes}: expected a positive number")
+    if not 0.0 <= arm_uniform_prob <= 1.0:
+        raise PakeError(f"--arm-uniform-prob {arm_uniform_prob}: expected a share in [0, 1]")
     spec = load_spec(robot)
     llc = store.load(llc_ref, "llc", robot_hash=spec.hash)  # id or path, hash-checked
     llc_id, llc_dir = llc.id, llc.path
@@ -101,7 +105,7 @@ def evaluate(
     if not env_cfg.curriculum.initial <= curriculum <= 1.0:
         raise PakeError(f"--curriculum {curriculum}: expected λ_c in [{env_cfg.curriculum.initial}, 1]")
     # Full command ranges, uniformly (no standing share): the evaluation distribution.
-    env_cfg = replace(env_cfg, commands=replace(env_cfg.commands, standing_prob=0.0))
+    env_cfg = replace(env_cfg, commands=replace(env_cfg.commands, standing_prob=0.0, arm_uniform_prob=arm_uniform_prob))
     sampler = CommandSampler(spec, env_cfg.commands)
     if commands_file is not None:
         cmds: list[Commands] = load_commands(commands_file, sampler)
@@ -126,6 +130,7 @@ def evaluate(
         "episodes": episodes,
         "seed": seed,
         "commands": str(commands_file) if commands_file else _ranges_label(curriculum),
+        "arm_uniform_prob": arm_uniform_prob,
         "settle_s": env_cfg.settle_s,
         "episode_s": env_cfg.episode_s,
         "errors": {k: {**stats(np.array([r[f"err_{k}"] for r in records], float)), "unit": UNITS[k]} for k in ERRORS},

@@ -357,3 +357,15 @@ def test_init_from_continues_a_finished_llc(smoke_llc, tmp_path):
         train_llc.run(opts(tmp_path), init_from=str(base.path))
     with pytest.raises(PakeError, match="no-such-llc"):
         train_llc.run(opts(tmp_path, "ppo.total_timesteps=512"), init_from="no-such-llc")
+
+
+def test_eval_llc_can_sample_arm_targets_over_the_whole_arm_range(smoke_llc, tmp_path):
+    """--arm-uniform-prob 1 draws arm targets far from home; out-of-range shares are refused."""
+    from stages.eval_llc import evaluate
+
+    root, art = smoke_llc
+    store, quiet = ArtifactStore(root), Console(file=io.StringIO())
+    res = evaluate(art.id, store, str(SPEC.path), 4, 0, 1, None, tmp_path / "e", quiet, arm_uniform_prob=1.0)
+    assert res["arm_uniform_prob"] == 1.0
+    with pytest.raises(PakeError, match="--arm-uniform-prob"):
+        evaluate(art.id, store, str(SPEC.path), 4, 0, 1, None, tmp_path / "f", quiet, arm_uniform_prob=1.5)
