@@ -38,6 +38,11 @@ def _views(blocks: dict) -> dict:
     return {k: _views(v) if isinstance(v, dict) else _view(v) for k, v in blocks.items()}
 
 
+def _part0_size(n: int) -> int:
+    """Envs of a worker's group in part 0 of two-part stepping (the first half, rounded up)."""
+    return (n + 1) // 2
+
+
 class _Group:
     """The envs of one worker and the loop that serves the main process.
 
@@ -55,7 +60,7 @@ class _Group:
         self.lengths = np.zeros(len(indices), dtype=np.int64)
         self.t0 = time.time()
         self.b = _views(blocks)
-        half = (len(indices) + 1) // 2
+        half = _part0_size(len(indices))
         self.parts = [list(range(half)), list(range(half, len(indices)))]  # positions in self.envs
 
     def _write(self, i: int, obs: dict) -> None:
@@ -205,8 +210,8 @@ class BatchedSubprocVecEnv(VecEnv):
         # Two-part stepping: part 0 / 1 = the first / second half of every worker's envs (as
         # _Group.parts), so that each worker has work in both parts.
         halves = [
-            [int(i) for g in groups for i in g[: (len(g) + 1) // 2]],
-            [int(i) for g in groups for i in g[(len(g) + 1) // 2 :]],
+            [int(i) for g in groups for i in g[: _part0_size(len(g))]],
+            [int(i) for g in groups for i in g[_part0_size(len(g)) :]],
         ]
         self.part_indices = [np.array(h, dtype=np.int64) for h in halves]
         super().__init__(n_envs, obs_space, act_space)  # after the workers: it queries their render_mode
