@@ -39,10 +39,10 @@ def train_llc(
     The LLC tracks base-velocity commands and torso (height, roll, pitch) commands while the arm
     holds the partial reference's joints (paper Sec. III-C). Checkpoints every few PPO iterations.
     The local profile trains in legs, each continuing the one before: 10 M steps, on to 20 M
-    with a looser curriculum tracking gate, on to 26 M (each leg an artifact; a shipped one is
-    used by id).
-    Example: train 10 M more steps on top of a finished LLC:
-    pake train-llc --init-from artifacts/pretrained/llc-local --set ppo.total_timesteps=30000000
+    with a looser curriculum tracking gate, on to 26 M, on to 32 M with whole-range arm targets in
+    half of the episodes (each leg an artifact; a shipped one is used by id).
+    Example: train on to 40 M steps on top of the shipped LLC:
+    pake train-llc --init-from artifacts/pretrained/llc-local --set ppo.total_timesteps=40000000
     """
     from stages import train_llc as stage
 

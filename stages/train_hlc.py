@@ -82,8 +82,14 @@ PROFILES = {
     # The paper spends ≈ 1/9 of the LLC's budget here (1 B vs 9 B steps, Sec. IV-A); the local
     # LLC has 26 M, so ≈ 3 M learner steps: 2 × (1 M LLC + 0.75 M HLC) (5 M simulation steps).
     # The LLC's share is larger than the paper's: adapting to the KNF's references is what the
-    # pretrained LLC lacks most (see the module docstring).
-    "local": {"phases": 2, "hlc_steps": 750_000, "llc_steps": 1_000_000},
+    # pretrained LLC lacks most (see the module docstring). Double-buffered rollouts for speed.
+    "local": {
+        "phases": 2,
+        "hlc_steps": 750_000,
+        "llc_steps": 1_000_000,
+        "hlc_ppo.overlap": True,
+        "llc_ppo.overlap": True,
+    },
     # The paper: ≈ 1 B env steps for HLC training + LLC fine-tuning (Sec. IV-A).
     "paper": {"phases": 20, "hlc_steps": 35_000_000, "llc_steps": 15_000_000},
 }

@@ -81,13 +81,32 @@ PROFILES = {
 # settings on top of the profile's and the user's. The local LLC was trained so across sessions:
 # 10 M steps with the tracking gate at 0.65, which held λ_c near 0.6 for its last 6 M steps,
 # then on to 20 M with the gate at 0.6 so that the curriculum reaches the full ranges (λ_c ≈ 1
-# from 18 M on), then on to 26 M on the full ranges.
+# from 18 M on), then on to 26 M on the full ranges, then on to 32 M with half of the episodes'
+# arm targets uniform over the arm's reference ranges (the KNF decodes whole-workspace arm
+# postures, which the 26 M LLC fell under) and the gate back at its default (λ_c stays at 1).
 LEGS: dict[str, list[dict]] = {
     "local": [
         {"ppo.total_timesteps": 20_000_000, "env.curriculum.gate_tracking": 0.6},
         {"ppo.total_timesteps": 26_000_000, "env.curriculum.gate_tracking": 0.6},
+        {"ppo.total_timesteps": 32_000_000, "env.commands.arm_uniform_prob": 0.5, "ppo.overlap": True},
     ],
 }
+
+
+def leg_options(opts: StageOptions, leg: dict) -> StageOptions:
+    """The options of a later leg: the profile's and the user's ``--set`` and then the leg's."""
+    return dataclasses.replace(opts, overrides=[*opts.overrides, *(f"{k}={json.dumps(v)}" for k, v in leg.items())])
+
+
+def profile_legs(opts: StageOptions) -> tuple[list[StageOptions], list[StageRun]]:
+    """The profile's legs: their options and their runs, each known by id (its input is the
+    leg before)."""
+    legs = [opts] + [leg_options(opts, leg) for leg in LEGS.get(opts.profile, [])]
+    stages: list[StageRun] = []
+    for leg in legs:
+        cfg = resolve_config(LLCTrainConfig, PROFILES, leg)
+        stages.append(StageRun(KIND, cfg, leg, input_ids={"init": stages[-1].id} if stages else None))
+    return legs, stages
 
 
 def curriculum_gate(env: LLCEnvConfig, summary: dict) -> bool:
@@ -135,14 +154,7 @@ def run(opts: StageOptions, resume: bool = False, init_from: str | None = None) 
     leg that is built or shipped, so a shipped last leg needs none of the earlier ones."""
     if init_from is not None:
         return run_leg(opts, resume, init_from)
-    legs = [opts] + [
-        dataclasses.replace(opts, overrides=[*opts.overrides, *(f"{k}={v}" for k, v in leg.items())])
-        for leg in LEGS.get(opts.profile, [])
-    ]
-    stages: list[StageRun] = []
-    for leg in legs:
-        cfg = resolve_config(LLCTrainConfig, PROFILES, leg)
-        stages.append(StageRun(KIND, cfg, leg, input_ids={"init": stages[-1].id} if stages else None))
+    legs, stages = profile_legs(opts)
     art, start = None, 0
     for k in reversed(range(len(stages))):
         if (art := stages[k].existing() or stages[k].shipped()) is not None:

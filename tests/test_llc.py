@@ -11,6 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from helpers import REPO
 from rich.console import Console
 
 from pake.artifacts import ArtifactStore
@@ -339,6 +340,15 @@ def test_a_profile_with_legs_continues_its_first_run(smoke_llc, tmp_path, monkey
     shutil.copytree(art.path, fresh / "pretrained" / "llc-smoke")
     assert train_llc.run(opts(fresh)).id == art.id
     assert [d.name for d in (fresh / "llc").iterdir()] == [art.id]
+
+
+def test_the_shipped_llc_is_the_local_profiles_last_leg(tmp_path):
+    """`make all` on a fresh clone finds `pretrained/llc-local` by id: the id of the local
+    profile's last leg (every leg's settings, booleans included, resolve)."""
+    _, stages = train_llc.profile_legs(StageOptions(profile="local", artifacts_dir=tmp_path))
+    assert stages[-1].config.ppo.overlap and stages[-1].config.env.commands.arm_uniform_prob == 0.5
+    manifest = json.loads((REPO / "artifacts" / "pretrained" / "llc-local" / "manifest.json").read_text())
+    assert manifest["id"] == stages[-1].id
 
 
 def test_init_from_continues_a_finished_llc(smoke_llc, tmp_path):
