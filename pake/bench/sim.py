@@ -1,6 +1,7 @@
 """``pake bench sim``: the simulator loop from bare physics to end-to-end PPO, side by side.
 
-raw   — SimWorld.step only (5 × stepSimulation + explicit PD) for the standing robot;
+raw   — SimWorld.step only (5 × stepSimulation + explicit PD) for the standing robot; also in
+        ``workers`` processes at once, which shows how far this machine's cores scale;
 env   — the full LLC env step (physics + sensing + observations + rewards), one process;
 vec   — BatchedSubprocVecEnv over ``workers`` processes, random actions;
 ppo   — PPO training end to end (rollouts + updates) with the local-profile settings, with
@@ -12,6 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import multiprocessing as mp
+import sys
 import time
 
 import numpy as np
@@ -51,20 +54,48 @@ def _time_phases(model) -> dict[str, float]:
     return split
 
 
+def _raw_rate(seconds: float, barrier=None) -> float:
+    """Control steps per second of bare physics + PD for the standing robot, one process."""
+    from pake.sim.world import SimWorld, WorldConfig
+
+    spec = load_spec()
+    world = SimWorld(spec, WorldConfig())
+    q0 = np.concatenate((spec.nominal_legs, spec.nominal_arm))
+    world.reset(np.array([0.0, 0.0, spec.nominal_base_height]), np.array([0.0, 0.0, 0.0, 1.0]), q0)
+    if barrier is not None:
+        barrier.wait()  # every process starts its timing window at once
+    rate = _timed(lambda: world.step(q0), seconds)
+    world.close()
+    return rate
+
+
+def _rate_into(queue, fn, seconds: float, barrier) -> None:
+    queue.put(fn(seconds, barrier))
+
+
+def _parallel(fn, seconds: float, processes: int) -> float:
+    """The summed rate of ``fn`` run in ``processes`` processes at the same time."""
+    ctx = mp.get_context("fork" if sys.platform == "linux" else "spawn")
+    queue, barrier = ctx.Queue(), ctx.Barrier(processes)
+    procs = [ctx.Process(target=_rate_into, args=(queue, fn, seconds, barrier)) for _ in range(processes)]
+    for proc in procs:
+        proc.start()
+    rates = [queue.get() for _ in procs]
+    for proc in procs:
+        proc.join()
+    return float(sum(rates))
+
+
 def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) -> dict:
     from pake.bench.report import result
     from pake.llc.env import LLCEnv, LLCEnvConfig
     from pake.rl.vec_env import BatchedSubprocVecEnv
-    from pake.sim.world import SimWorld, WorldConfig
     from stages.train_llc import LLCTrainConfig, make_env
 
     spec = load_spec()
     torch.set_num_threads(1)
-    world = SimWorld(spec, WorldConfig())
-    q0 = np.concatenate((spec.nominal_legs, spec.nominal_arm))
-    world.reset(np.array([0.0, 0.0, spec.nominal_base_height]), np.array([0.0, 0.0, 0.0, 1.0]), q0)
-    raw = _timed(lambda: world.step(q0), seconds)
-    world.close()
+    raw = _raw_rate(seconds)
+    raw_parallel = _parallel(_raw_rate, seconds, workers)
 
     env = LLCEnv(spec, LLCEnvConfig())
     env.reset(seed=0)
@@ -95,6 +126,7 @@ def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) ->
 
     metrics = {
         "raw_steps_per_s": round(raw),
+        "raw_parallel_steps_per_s": round(raw_parallel),
         "env_steps_per_s": round(env_rate),
         "vec_env_steps_per_s": round(vec_rate),
         "ppo_steps_per_s": round(ppo[True]["rate"]),
@@ -110,7 +142,14 @@ def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) ->
             for k in ("rollout", "update")
         },
     }
-    ratios = {"env_vs_raw": round(env_rate / raw, 3), "ppo_vs_serial": round(ppo[True]["rate"] / ppo[False]["rate"], 3)}
+    ratios = {
+        "env_vs_raw": round(env_rate / raw, 3),
+        # How this machine's cores scale (1 = perfectly): bare physics in ``workers`` processes
+        # at once; and the vector env against ``workers`` single-process envs.
+        "raw_parallel_scaling": round(raw_parallel / (workers * raw), 3),
+        "vec_vs_env": round(vec_rate / (workers * env_rate), 3),
+        "ppo_vs_serial": round(ppo[True]["rate"] / ppo[False]["rate"], 3),
+    }
     return result("sim", metrics, ratios, TARGETS)
 
 
