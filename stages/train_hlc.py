@@ -80,7 +80,8 @@ PROFILES = {
         **{f"llc_ppo.{k}": v for k, v in _SMOKE_PPO.items()},
     },
     # The paper spends ≈ 1/9 of the LLC's budget here (1 B vs 9 B steps, Sec. IV-A); the local
-    # LLC has 26 M, so ≈ 3 M learner steps: 2 × (1 M LLC + 0.75 M HLC) (5 M simulation steps).
+    # LLC had 26 M when this was sized (32 M now), so ≈ 3 M learner steps: 2 × (1 M LLC + 0.75 M
+    # HLC) (5 M simulation steps).
     # The LLC's share is larger than the paper's: adapting to the KNF's references is what the
     # pretrained LLC lacks most (see the module docstring). Double-buffered rollouts for speed.
     "local": {
