@@ -113,7 +113,7 @@ def render_hlc(hlc_ref: str, store: ArtifactStore, robot: str, out: Path, second
     env.reset(seed=seed)
     world = env.llc.world
     marker = _target_marker(world)
-    every = max(1, round(1.0 / (fps * cfg.llc.world.control_dt * cfg.decimation)))
+    every = max(1, round(1.0 / (fps * cfg.llc.world.control_dt)))  # env.step is one LLC step
     frames, k = [], 0
     while True:
         _, _, terminated, truncated, _ = env.step(None)

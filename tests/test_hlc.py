@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
 from rich.console import Console
 
 from pake.errors import PakeError
@@ -173,5 +174,6 @@ def test_render_hlc_draws_the_whole_system(pipeline, tmp_path):
     root, _, _, hlc = pipeline
     gif = render_hlc(hlc.id, ArtifactStore(root), str(SPEC.path), tmp_path / "h.gif", 0.2, 10, 0)
     assert gif.is_file() and gif.stat().st_size > 1000
+    assert Image.open(gif).n_frames == 2  # 0.2 s at 10 frames/s: plays in real time
     with pytest.raises(PakeError, match="--out"):
         render_hlc(hlc.id, ArtifactStore(root), str(SPEC.path), tmp_path / "h.avi", 0.2, 10, 0)
