@@ -83,7 +83,8 @@ PROFILES = {
     # LLC had 26 M when this was sized (32 M now), so ≈ 3 M learner steps: 2 × (1 M LLC + 0.75 M
     # HLC) (5 M simulation steps).
     # The LLC's share is larger than the paper's: adapting to the KNF's references is what the
-    # pretrained LLC lacks most (see the module docstring). Double-buffered rollouts for speed.
+    # pretrained LLC lacks most (see the module docstring). Double-buffered rollouts: the README's
+    # Table I run used them, though in this stage they measured ≈ 9 % slower (README, Benchmarks).
     "local": {
         "phases": 2,
         "hlc_steps": 750_000,
@@ -192,9 +193,9 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
                 venv = make_vec_env(fn, p, seed, norm)
                 try:
                     if part == "llc":
-                        model = load_model(llc_dir / POLICY_FILE, venv, root / "tb", ppo=p)
+                        model = load_model(llc_dir / POLICY_FILE, venv, root / "tb", p.overlap, ppo=p)
                     elif has_hlc:
-                        model = load_model(hlc_dir / POLICY_FILE, venv, root / "tb", overlap=p.overlap)
+                        model = load_model(hlc_dir / POLICY_FILE, venv, root / "tb", p.overlap)
                     else:
                         model = build_model(p, cfg.seed, venv, root / "tb")
                     cb = train(

@@ -121,7 +121,7 @@ def curriculum_gate(env: LLCEnvConfig, summary: dict) -> bool:
 def load_init_model(path, venv, tb_dir, ppo: PPOConfig, init_id: str):
     """The ``--init-from`` policy on this run's env, with this run's PPO settings."""
     try:
-        return load_model(path, venv, tb_dir, ppo)
+        return load_model(path, venv, tb_dir, ppo.overlap, ppo)
     except ValueError as e:  # SB3: the observation/action spaces differ
         raise PakeError(f"--init-from {init_id}: its policy does not fit this env ({e})") from None
 
@@ -208,7 +208,7 @@ def run_leg(opts: StageOptions, resume: bool = False, init_from: str | None = No
         if warm:
             model = load_init_model(policy, venv, root / "tb", p, init.id)
         elif state:
-            model = load_model(policy, venv, root / "tb", overlap=p.overlap)
+            model = load_model(policy, venv, root / "tb", p.overlap)
             if model.num_timesteps != state["num_timesteps"]:
                 raise PakeError(
                     f"{ck}: checkpoint is inconsistent (model at {model.num_timesteps:,} steps, state at "

@@ -64,9 +64,9 @@ def build_model(ppo: PPOConfig, seed: int, venv, tb_dir: Path | None):
     )
 
 
-def load_model(path: Path, venv, tb_dir: Path | None, ppo: PPOConfig | None = None, overlap: bool = False):
-    """A saved PPO continuing on ``venv``; with ``ppo``, its rollout/update settings are applied
-    (fine-tuning a policy trained elsewhere), and its ``overlap`` replaces the argument."""
+def load_model(path: Path, venv, tb_dir: Path | None, overlap: bool, ppo: PPOConfig | None = None):
+    """A saved PPO continuing on ``venv``, with double-buffered rollouts or not (``overlap``);
+    with ``ppo``, its rollout/update settings are applied (fine-tuning a policy trained elsewhere)."""
     custom = {}
     if ppo is not None:
         lr0, lr1 = ppo.learning_rate, ppo.lr_final
@@ -80,7 +80,6 @@ def load_model(path: Path, venv, tb_dir: Path | None, ppo: PPOConfig | None = No
             "ent_coef": ppo.ent_coef,
             "target_kl": ppo.target_kl,
         }
-    overlap = ppo.overlap if ppo is not None else overlap
     model = _algorithm(overlap).load(path, env=venv, device="cpu", custom_objects=custom)
     model.tensorboard_log = str(tb_dir) if tb_dir is not None else None
     return model
