@@ -130,8 +130,17 @@ def make_env(robot: str, env_cfg: LLCEnvConfig, index: int) -> LLCEnv:
     return LLCEnv(load_spec(robot), env_cfg)
 
 
+def make_batch(robot: str, env_cfg: LLCEnvConfig, indices: list[int]) -> LLCEnv:
+    """One env object for ``indices``: a worker's envs, stepped as one batch."""
+    return LLCEnv(load_spec(robot), env_cfg, num_envs=len(indices))
+
+
 def env_fn(cfg: LLCTrainConfig):
     return functools.partial(make_env, cfg.robot, cfg.env)
+
+
+def batch_fn(cfg: LLCTrainConfig):
+    return functools.partial(make_batch, cfg.robot, cfg.env)
 
 
 def warm_start(opts: StageOptions, cfg: LLCTrainConfig, ref: str) -> Artifact:
@@ -203,7 +212,7 @@ def run_leg(opts: StageOptions, resume: bool = False, init_from: str | None = No
         stage.log(f"--init-from {init.id}: continuing its policy from step {state['num_timesteps']:,}")
     else:
         policy, norm = ck / "model.zip", ck / "vecnormalize.pkl"
-    venv = make_vec_env(env_fn(cfg), p, cfg.seed, norm if state else None)
+    venv = make_vec_env(env_fn(cfg), p, cfg.seed, norm if state else None, batch_fn(cfg))
     try:
         if warm:
             model = load_init_model(policy, venv, root / "tb", p, init.id)

@@ -53,7 +53,7 @@ def test_action_to_latent_is_scaled_tanh(pipeline):
     assert obs2["actor"].shape == obs["actor"].shape and np.isfinite(r)
     # The decoded reference became the LLC's torso command and arm targets.
     ref = env.ref_applied
-    assert np.allclose(env.llc.cmd.base, ref[:3]) and np.allclose(env.llc.q_target[12:], ref[3:])
+    assert np.allclose(env.llc.cmd.base[0], ref[:3]) and np.allclose(env.llc.q_target[0, 12:], ref[3:])
     env.close()
 
 

@@ -101,29 +101,93 @@ def test_same_seed_same_rollout():
     assert not np.array_equal(rollout(3), rollout(4))
 
 
-def test_batched_vec_env_matches_in_process_envs():
+@pytest.mark.parametrize("n_envs", [4, 5])
+def test_batched_vec_env_matches_in_process_envs(n_envs):
+    """Single envs in this process, single envs in workers, and batch envs (a worker's envs
+    stepped as one LLCEnv) in this process or in workers: the same observations and rewards."""
     from pake.rl.vec_env import BatchedSubprocVecEnv
 
     fn = functools.partial(train_llc.make_env, str(SPEC.path), SHORT)
+    batch = functools.partial(train_llc.make_batch, str(SPEC.path), SHORT)
     results = []
-    for workers in (0, 2):
-        venv = BatchedSubprocVecEnv(fn, 4, workers)
+    for workers, batch_fn in ((0, None), (2, None), (0, batch), (2, batch)):
+        venv = BatchedSubprocVecEnv(fn, n_envs, workers, batch_fn)
         venv.seed(7)
-        obs = [venv.reset()["actor"]]
+        obs, rewards = [venv.reset()["actor"]], []
         dones = 0
         for k in range(40):  # crosses an episode end (30 steps): auto-reset with terminal obs
-            o, r, d, infos = venv.step(np.full((4, 12), 0.05 * k, np.float32))
+            o, r, d, infos = venv.step(np.full((n_envs, 12), 0.05 * k, np.float32))
             obs.append(o["actor"])
+            rewards.append(r)
             dones += d.sum()
             for i in np.flatnonzero(d):
                 assert infos[i]["TimeLimit.truncated"] and "terminal_observation" in infos[i]
-                assert "episode" in infos[i]  # Monitor statistics for SB3
-        assert dones == 4
-        assert venv.env_method("set_curriculum", 0.5) == [None] * 4
-        assert venv.get_attr("lam") == [0.5] * 4
+                assert infos[i]["terminal_observation"]["actor"].shape == o["actor"].shape[1:]
+                assert "episode" in infos[i] and "llc_episode" in infos[i]  # Monitor statistics for SB3
+        assert dones == n_envs
+        assert venv.env_method("set_curriculum", 0.5) == [None] * n_envs
+        assert venv.get_attr("lam") == [0.5] * n_envs
         venv.close()
-        results.append(np.stack(obs))
-    assert np.array_equal(results[0], results[1])
+        results.append((np.stack(obs), np.stack(rewards)))
+    for obs, rewards in results[1:]:
+        np.testing.assert_allclose(obs, results[0][0], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(rewards, results[0][1], rtol=1e-6, atol=1e-7)
+
+
+def test_two_part_stepping_of_batch_envs_matches_full_steps():
+    """Double-buffered rollouts step each worker's two batch envs separately: same result."""
+    from pake.rl.vec_env import BatchedSubprocVecEnv
+
+    fn = functools.partial(train_llc.make_env, str(SPEC.path), SHORT)
+    batch = functools.partial(train_llc.make_batch, str(SPEC.path), SHORT)
+    runs = []
+    for parts in (False, True):
+        venv = BatchedSubprocVecEnv(fn, 6, 2, batch)
+        venv.seed(3)
+        obs = [venv.reset()["critic"]]
+        for k in range(35):
+            actions = np.full((6, 12), 0.03 * k, np.float32)
+            if parts:
+                out = np.zeros_like(obs[0])
+                for part in (0, 1):
+                    idx = venv.part_indices[part]
+                    venv.step_part_async(part, actions[idx])
+                for part in (0, 1):
+                    o, _, _, _ = venv.step_part_wait(part)
+                    out[venv.part_indices[part]] = o["critic"]
+                obs.append(out)
+            else:
+                obs.append(venv.step(actions)[0]["critic"])
+        venv.close()
+        runs.append(np.stack(obs))
+    assert np.array_equal(runs[0], runs[1])
+
+
+def test_batch_env_steps_each_env_as_its_own_env():
+    """An LLCEnv of 3 envs gives each env what a one-env LLCEnv with the same seed gives."""
+    batch = LLCEnv(SPEC, SHORT, num_envs=3)
+    singles = [LLCEnv(SPEC, SHORT) for _ in range(3)]
+    for j, env in enumerate(singles):
+        a, _ = batch.reset_env(j, seed=10 + j)
+        b, _ = env.reset(seed=10 + j)
+        assert np.array_equal(a["critic"], b["critic"])
+    rng = np.random.default_rng(0)
+    for _ in range(35):  # through the 30-step episode end
+        actions = rng.normal(0.0, 0.5, (3, 12))
+        obs, r, term, trunc, infos = batch.step_batch(actions)
+        for j, env in enumerate(singles):
+            o, rj, tj, uj, info = env.step(actions[j])
+            np.testing.assert_allclose(obs["critic"][j], o["critic"], rtol=1e-6, atol=1e-6)
+            assert r[j] == pytest.approx(rj, rel=1e-9, abs=1e-12)
+            assert (term[j], trunc[j]) == (tj, uj) and ("llc_episode" in infos[j]) == ("llc_episode" in info)
+            if tj or uj:
+                batch.reset_env(j)
+                env.reset()
+    with pytest.raises(RuntimeError, match="num_envs=3"):
+        batch.step(np.zeros(12))
+    batch.close()
+    for env in singles:
+        env.close()
 
 
 # ---- stages --------------------------------------------------------------------------------

@@ -12,7 +12,7 @@ from pake.mdp import rewards as R
 from pake.mdp.commands import CommandRanges, Commands, CommandSampler, lerp_range
 from pake.mdp.context import FeetTimers, build_context
 from pake.mdp.curriculum import CurriculumConfig, curriculum_factor, passes_gate, progress
-from pake.mdp.frames import rot_rp
+from pake.mdp.frames import quat_xyzw_to_matrix, rot_rp
 from pake.mdp.observations import History, ObservationBuilder, ObservationConfig
 from pake.mdp.terminations import TerminationConfig, fallen
 from pake.robot import load_spec
@@ -51,6 +51,8 @@ def make_state(**kw) -> RobotState:
         fall_contact=False,
     )
     base.update(kw)
+    base.setdefault("base_rot", quat_xyzw_to_matrix(base["base_quat"]))
+    base.setdefault("ee_rot", quat_xyzw_to_matrix(base["ee_quat"]))
     return RobotState(**base)
 
 

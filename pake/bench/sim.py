@@ -2,8 +2,12 @@
 
 raw   — SimWorld.step only (5 × stepSimulation + explicit PD) for the standing robot; also in
         ``workers`` processes at once, which shows how far this machine's cores scale;
-env   — the full LLC env step (physics + sensing + observations + rewards), one process;
-vec   — BatchedSubprocVecEnv over ``workers`` processes, random actions;
+env   — the full LLC env step (physics + sensing + observations + rewards), one process, as a
+        training worker runs it: one LLCEnv holding one half of a worker's share of the envs
+        (``env_batch`` = n_envs / workers / 2: a worker steps its envs as two such batches, see
+        pake.rl.vec_env), its MDP terms computed once per step for all of them; and
+        ``env_single_*``: one env alone (num_envs = 1: eval-llc, render, the system env);
+vec   — BatchedSubprocVecEnv over ``workers`` processes (batch envs), random actions;
 ppo   — PPO training end to end (rollouts + updates) with the local-profile settings, with
         double-buffered rollouts (``ppo.overlap``, pake.rl.rollout) and, for comparison, with
         SB3's serial rollout loop (``ppo_serial_*``), run one after the other.
@@ -86,32 +90,47 @@ def _parallel(fn, seconds: float, processes: int) -> float:
     return float(sum(rates))
 
 
+def _env_rate(env, rng: np.random.Generator, seconds: float) -> float:
+    """Env steps per second of an LLCEnv (all of its envs, random actions, episodes reset as
+    they end), closed afterwards."""
+    n = env.num_envs
+    for j in range(n):
+        env.reset_env(j, seed=j)
+    actions = rng.normal(0.0, 0.3, (64, n, env.action_space.shape[0]))
+    k = iter(range(10**12))
+
+    def step() -> None:
+        _, _, term, trunc, _ = env.step_batch(actions[next(k) % len(actions)])
+        for j in np.flatnonzero(term | trunc):
+            env.reset_env(j)
+
+    rate = _timed(step, seconds) * n
+    env.close()
+    return rate
+
+
 def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) -> dict:
     from pake.bench.report import result
     from pake.llc.env import LLCEnv, LLCEnvConfig
-    from pake.rl.vec_env import BatchedSubprocVecEnv
-    from stages.train_llc import LLCTrainConfig, make_env
+    from pake.rl.vec_env import BatchedSubprocVecEnv, part0_size
+    from stages.train_llc import LLCTrainConfig, make_batch, make_env
 
     spec = load_spec()
     torch.set_num_threads(1)
     raw = _raw_rate(seconds)
     raw_parallel = _parallel(_raw_rate, seconds, workers)
 
-    env = LLCEnv(spec, LLCEnvConfig())
-    env.reset(seed=0)
     rng = np.random.default_rng(0)
-    actions = rng.normal(0.0, 0.3, (4096, env.action_space.shape[0]))
-    k = iter(range(10**12))
+    env_batch = part0_size(max(n_envs // max(workers, 1), 1))
+    env_rate = _env_rate(LLCEnv(spec, LLCEnvConfig(), num_envs=env_batch), rng, seconds)
+    env_single_rate = _env_rate(LLCEnv(spec, LLCEnvConfig()), rng, seconds)
 
-    def env_step() -> None:
-        _, _, term, trunc, _ = env.step(actions[next(k) % len(actions)])
-        if term or trunc:
-            env.reset()
-
-    env_rate = _timed(env_step, seconds)
-    env.close()
-
-    vec = BatchedSubprocVecEnv(functools.partial(make_env, spec.path, LLCEnvConfig()), n_envs, workers)
+    vec = BatchedSubprocVecEnv(
+        functools.partial(make_env, spec.path, LLCEnvConfig()),
+        n_envs,
+        workers,
+        functools.partial(make_batch, spec.path, LLCEnvConfig()),
+    )
     vec.seed(0)
     vec.reset()
     batch = rng.normal(0.0, 0.3, (n_envs, *vec.action_space.shape)).astype(np.float32)
@@ -128,10 +147,12 @@ def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) ->
         "raw_steps_per_s": round(raw),
         "raw_parallel_steps_per_s": round(raw_parallel),
         "env_steps_per_s": round(env_rate),
+        "env_single_steps_per_s": round(env_single_rate),
         "vec_env_steps_per_s": round(vec_rate),
         "ppo_steps_per_s": round(ppo[True]["rate"]),
         "ppo_serial_steps_per_s": round(ppo[False]["rate"]),
         "n_envs": n_envs,
+        "env_batch": env_batch,
         "workers": workers,
         "ppo_rollout": per_iter,
         "ppo_epochs": cfg.ppo.n_epochs,
@@ -144,8 +165,9 @@ def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) ->
     }
     ratios = {
         "env_vs_raw": round(env_rate / raw, 3),
+        "env_single_vs_raw": round(env_single_rate / raw, 3),
         # How this machine's cores scale (1 = perfectly): bare physics in ``workers`` processes
-        # at once; and the vector env against ``workers`` single-process envs.
+        # at once; and the vector env against ``workers`` single-process (batch) envs.
         "raw_parallel_scaling": round(raw_parallel / (workers * raw), 3),
         "vec_vs_env": round(vec_rate / (workers * env_rate), 3),
         "ppo_vs_serial": round(ppo[True]["rate"] / ppo[False]["rate"], 3),
@@ -157,11 +179,11 @@ def _bench_ppo(cfg, overlap: bool, iterations: int) -> dict[str, float]:
     """Env steps per second of PPO training and an iteration's rollout / update seconds."""
     from pake.rl.callbacks import RolloutThreads
     from pake.rl.training import build_model, make_vec_env
-    from stages.train_llc import env_fn
+    from stages.train_llc import batch_fn, env_fn
 
     ppo = dataclasses.replace(cfg.ppo, overlap=overlap)
     torch.set_num_threads(ppo.torch_threads)
-    venv = make_vec_env(env_fn(cfg), ppo, cfg.seed)
+    venv = make_vec_env(env_fn(cfg), ppo, cfg.seed, batch_fn=batch_fn(cfg))
     try:
         model = build_model(ppo, cfg.seed, venv, tb_dir=None)
         per_iter = ppo.n_envs * ppo.n_steps

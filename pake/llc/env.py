@@ -5,6 +5,12 @@ Composition only: physics is :class:`pake.sim.world.SimWorld`; commands, observa
 terminations and randomisation are the terms in ``pake.mdp``. The policy outputs offsets from the
 nominal leg joints for the 12 leg actuators (Sec. III-C.1); the arm's PD targets are the partial
 reference's arm joints, with gravity compensation.
+
+One env object holds ``num_envs`` robots, each in its own PyBullet world: the worlds step one
+after the other, and every MDP term then runs once on arrays with a leading env dimension. A
+worker of the vector env keeps its envs in one such object (:meth:`step_batch`, :meth:`reset_env`)
+because per-env NumPy calls on 3-vectors cost more than the physics. With ``num_envs = 1`` it is
+a plain gymnasium env (``reset`` / ``step`` return one env's values).
 """
 
 from __future__ import annotations
@@ -14,17 +20,20 @@ from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.utils import seeding
 
 from pake.mdp.commands import CommandRanges, Commands, CommandSampler
 from pake.mdp.context import FeetTimers, StepContext, build_context
 from pake.mdp.curriculum import CurriculumConfig, progress
 from pake.mdp.frames import quat_wxyz_to_matrix
 from pake.mdp.observations import ObservationBuilder, ObservationConfig
-from pake.mdp.randomization import EpisodeRandomization, RandomizationConfig, sample_randomization
+from pake.mdp.randomization import RandomizationConfig, sample_randomization
 from pake.mdp.rewards import Reward, RewardConfig
 from pake.mdp.terminations import TerminationConfig, fallen
 from pake.robot import RobotSpec
-from pake.sim.world import SimWorld, WorldConfig
+from pake.sim.world import RobotState, SimWorld, WorldConfig
+
+ERROR_NAMES = ("vel_xy", "yaw_rate", "height", "roll", "pitch")  # DESIGN.md §5
 
 
 @dataclass
@@ -43,24 +52,45 @@ class LLCEnvConfig:
     settle_s: float = 2.0  # tracking errors are averaged after this (paper Sec. IV-C)
 
 
+class _Episodes:
+    """Per-env running sums of one episode each (reward, terms, power, settled tracking errors)."""
+
+    def __init__(self, n: int, n_terms: int):
+        self.reward = np.zeros(n)
+        self.power = np.zeros(n)
+        self.errors = np.zeros((n, len(ERROR_NAMES)))
+        self.n_err = np.zeros(n, dtype=np.int64)
+        self.terms = np.zeros((n, n_terms))  # weighted reward terms, in Reward.names order
+
+    def reset(self, j: int) -> None:
+        self.reward[j] = self.power[j] = 0.0
+        self.errors[j] = 0.0
+        self.n_err[j] = 0
+        self.terms[j] = 0.0
+
+
 class LLCEnv(gym.Env):
-    """One robot in one PyBullet world; a gymnasium env with dict observations {actor, critic}."""
+    """``num_envs`` robots in their own PyBullet worlds; dict observations {actor, critic}."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
 
-    def __init__(self, spec: RobotSpec, cfg: LLCEnvConfig, render_mode: str | None = None):
-        self.robot, self.cfg, self.render_mode = spec, cfg, render_mode
-        self.world = SimWorld(spec, cfg.world, cfg.terminations.fall_contact_links)
+    def __init__(self, spec: RobotSpec, cfg: LLCEnvConfig, render_mode: str | None = None, num_envs: int = 1):
+        self.robot, self.cfg, self.render_mode, self.num_envs = spec, cfg, render_mode, num_envs
+        n = num_envs
+        self.worlds = [SimWorld(spec, cfg.world, cfg.terminations.fall_contact_links) for _ in range(n)]
         self.sampler = CommandSampler(spec, cfg.commands)
         self.reward = Reward(cfg.rewards)
         self.n_legs, self.n_arm = len(spec.legs), len(spec.arm)
-        self.obs = ObservationBuilder(cfg.obs, self.n_legs, self.n_arm, self.n_legs, len(spec.feet))
-        self.feet = FeetTimers(len(spec.feet))
+        n_joints, n_feet = len(spec.actuated), len(spec.feet)
+        self.obs = ObservationBuilder(cfg.obs, self.n_legs, self.n_arm, self.n_legs, n_feet, batch=(n,))
+        self.feet = FeetTimers(n_feet, batch=(n,))
+        self.state = RobotState.zeros(n, n_joints, n_feet)  # each world writes its row every step
+        self.cmd = Commands.batch(n, self.n_arm)
         self.max_steps = int(round(cfg.episode_s / cfg.world.control_dt))
         self.settle_steps = int(round(cfg.settle_s / cfg.world.control_dt))
         self.lam = cfg.curriculum.initial
-        n_actor = sum(n for _, n in self.obs.layout("actor"))
-        n_critic = sum(n for _, n in self.obs.layout("critic"))
+        n_actor = sum(k for _, k in self.obs.layout("actor"))
+        n_critic = sum(k for _, k in self.obs.layout("critic"))
         self.observation_space = gym.spaces.Dict(
             {
                 "actor": gym.spaces.Box(-np.inf, np.inf, (n_actor,), np.float32),
@@ -68,86 +98,127 @@ class LLCEnv(gym.Env):
             }
         )
         self.action_space = gym.spaces.Box(-cfg.action_clip, cfg.action_clip, (self.n_legs,), np.float32)
-        self.cmd: Commands | None = None
-        self.rand: EpisodeRandomization | None = None
-        self.ctx: StepContext | None = None
-        self.t = 0
+        self.rngs: list[np.random.Generator | None] = [None] * n
+        self.noise_scale = np.ones(n)
+        self.q_nominal = np.zeros((n, n_joints))
+        self.q_target = np.zeros((n, n_joints))
+        self.actions = np.zeros((n, cfg.obs.action_history, self.n_legs))
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.episodes = _Episodes(n, len(self.reward.names))
+        self.context: StepContext | None = None  # the batch's current step
 
     # ---- curriculum -----------------------------------------------------------------
     def set_curriculum(self, factor: float) -> None:
         """λ_c, set by the trainer each PPO iteration; takes effect from the next episode's commands."""
         self.lam = float(factor)
 
-    # ---- gymnasium API ---------------------------------------------------------------
+    # ---- one env (gymnasium API, num_envs = 1) ----------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._single("reset")
         super().reset(seed=seed)
-        rng = self.np_random
-        options = options or {}
-        given = options.get("commands")
-        self.cmd = copy.deepcopy(given) if given else self.sampler.sample(rng, progress(self.cfg.curriculum, self.lam))
-        self.rand = sample_randomization(rng, self.cfg.randomization, len(self.robot.actuated))
-        self.world.set_ground_friction(self.rand.ground_friction)
-        self.world.set_joint_friction(self.rand.joint_friction)
-        legs = self.robot.nominal_legs + rng.normal(0.0, self.cfg.init_joint_noise, self.n_legs)
-        self.q_nominal = np.concatenate((self.robot.nominal_legs, self.cmd.arm))
-        yaw = rng.uniform(-np.pi, np.pi)
-        quat = np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
-        self.world.reset(
-            np.array([0.0, 0.0, self.robot.nominal_base_height]), quat, np.concatenate((legs, self.cmd.arm))
-        )
-        self.q_target = np.concatenate((self.robot.nominal_legs, self.cmd.arm))
-        state = self.world.state()
-        self.feet.reset(state.foot_contact)
-        self.actions = np.zeros((self.cfg.obs.action_history, self.n_legs))
-        self.ctx = self._context(state, state.qd)
-        self.obs.reset(self.ctx, rng, self.rand.obs_noise_scale)
-        self.t = 0
-        self.episode = {"reward": 0.0, "terms": {}, "errors": np.zeros(5), "n_err": 0, "power": 0.0}
-        return self._observation(), {}
-
-    def set_reference(self, reference: np.ndarray, ee_pose: np.ndarray | None = None) -> None:
-        """Replace the partial reference (torso command + arm targets) mid-episode, and the EE
-        target (x, y, z, qw, qx, qy, qz in H) — how the HLC drives the LLC (Sec. III-D). The
-        newest observation is refreshed so the LLC acts on the new reference."""
-        self.cmd.base = np.asarray(reference[:3], dtype=np.float64)
-        self.cmd.arm = np.asarray(reference[3:], dtype=np.float64)
-        self.q_target[self.n_legs :] = self.cmd.arm
-        self.q_nominal[self.n_legs :] = self.cmd.arm
-        if ee_pose is not None:
-            self.cmd.ee_pos = np.asarray(ee_pose[:3], dtype=np.float64)
-            self.cmd.ee_rot = quat_wxyz_to_matrix(np.asarray(ee_pose[3:], dtype=np.float64))
-        self.obs.refresh_command(self.ctx)
-
-    def observation(self) -> dict[str, np.ndarray]:
-        """The current observation (e.g. after :meth:`set_reference`)."""
-        return self._observation()
+        self.rngs[0] = self.np_random
+        return self.reset_env(0, options=options)
 
     def step(self, action: np.ndarray):
-        a = np.clip(np.asarray(action, dtype=np.float64), -self.cfg.action_clip, self.cfg.action_clip)
-        self.q_target[: self.n_legs] = self.robot.nominal_legs + self.cfg.action_scale * a
-        tau_ff = self._arm_gravity_ff()
-        qd_prev = self.ctx.state.qd
-        power = self.world.step(self.q_target, tau_ff)
-        state = self.world.state(power)
-        self.feet.update(state.foot_contact, self.cfg.world.control_dt)
-        self.actions[1:] = self.actions[:-1]
-        self.actions[0] = a
-        self.ctx = self._context(state, qd_prev)
-        self.obs.update(self.ctx, a, self.np_random, self.rand.obs_noise_scale)
-        reward, parts = self.reward(self.ctx)
-        self.t += 1
-        terminated = fallen(self.ctx, self.cfg.terminations)
-        truncated = self.t >= self.max_steps and not terminated
-        self._record(reward, parts, power)
-        info = {}
-        if terminated or truncated:
-            info["llc_episode"] = self._episode_summary(terminated)
-        return self._observation(), reward, terminated, truncated, info
+        self._single("step")
+        obs, reward, terminated, truncated, infos = self.step_batch(np.asarray(action)[None])
+        return {k: v[0] for k, v in obs.items()}, float(reward[0]), bool(terminated[0]), bool(truncated[0]), infos[0]
+
+    def observation(self) -> dict[str, np.ndarray]:
+        """Env 0's current observation (e.g. after :meth:`set_reference`)."""
+        return {k: v[0] for k, v in self._observation().items()}
+
+    @property
+    def ctx(self) -> StepContext:
+        """Env 0's current step (views into the batch): for plots, metrics and overlays."""
+        return self.context.row(0)
+
+    @property
+    def t(self) -> int:
+        """Control steps since env 0's reset."""
+        return int(self.steps[0])
+
+    @property
+    def world(self) -> SimWorld:
+        """Env 0's world (rendering, GUI)."""
+        return self.worlds[0]
+
+    def set_reference(self, reference: np.ndarray, ee_pose: np.ndarray | None = None, j: int = 0) -> None:
+        """Replace env ``j``'s partial reference (torso command + arm targets) mid-episode, and
+        its EE target (x, y, z, qw, qx, qy, qz in H) — how the HLC drives the LLC (Sec. III-D).
+        The newest observation is refreshed so the LLC acts on the new reference."""
+        self.cmd.base[j] = reference[:3]
+        self.cmd.arm[j] = reference[3:]
+        self.q_target[j, self.n_legs :] = self.cmd.arm[j]
+        self.q_nominal[j, self.n_legs :] = self.cmd.arm[j]
+        if ee_pose is not None:
+            self.cmd.ee_pos[j] = ee_pose[:3]
+            self.cmd.ee_rot[j] = quat_wxyz_to_matrix(np.asarray(ee_pose[3:], dtype=np.float64))
+        self.obs.refresh_command(self.context)
+
+    def _single(self, what: str) -> None:
+        if self.num_envs != 1:
+            raise RuntimeError(f"LLCEnv.{what} is the one-env API; with num_envs={self.num_envs} use {what}_env/batch")
+
+    # ---- the batch --------------------------------------------------------------------
+    def reset_env(self, j: int, seed: int | None = None, options: dict | None = None):
+        """Start a new episode in env ``j`` (reseeding its generator if ``seed`` is given; options:
+        ``commands``, a :class:`Commands`); returns env ``j``'s observation and an info dict."""
+        if seed is not None or self.rngs[j] is None:
+            self.rngs[j] = seeding.np_random(seed)[0]
+        rng = self.rngs[j]
+        given = (options or {}).get("commands")
+        cmd = copy.deepcopy(given) if given else self.sampler.sample(rng, progress(self.cfg.curriculum, self.lam))
+        rand = sample_randomization(rng, self.cfg.randomization, len(self.robot.actuated))
+        world = self.worlds[j]
+        world.set_ground_friction(rand.ground_friction)
+        world.set_joint_friction(rand.joint_friction)
+        self.noise_scale[j] = rand.obs_noise_scale
+        legs = self.robot.nominal_legs + rng.normal(0.0, self.cfg.init_joint_noise, self.n_legs)
+        self.cmd.put(j, cmd)
+        self.q_nominal[j] = np.concatenate((self.robot.nominal_legs, cmd.arm))
+        yaw = rng.uniform(-np.pi, np.pi)
+        quat = np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
+        world.reset(np.array([0.0, 0.0, self.robot.nominal_base_height]), quat, np.concatenate((legs, cmd.arm)))
+        self.q_target[j] = self.q_nominal[j]
+        world.state_into(self.state, j)
+        self.feet.reset(self.state.foot_contact[j], j)
+        self.actions[j] = 0.0
+        self.context = self._context(self.state.qd)
+        self.obs.reset(self.context, rng, self.noise_scale[j], j)
+        self.steps[j] = 0
+        self.episodes.reset(j)
+        return {k: v[j] for k, v in self._observation().items()}, {}
+
+    def step_batch(self, actions: np.ndarray):
+        """Step every env with ``actions`` (num_envs, 12): batched observations, rewards,
+        terminated, truncated and one info dict per env (``llc_episode`` when its episode ends;
+        envs are not reset here)."""
+        a = np.clip(np.asarray(actions, dtype=np.float64), -self.cfg.action_clip, self.cfg.action_clip)
+        self.q_target[:, : self.n_legs] = self.robot.nominal_legs + self.cfg.action_scale * a
+        qd_prev = self.state.qd.copy()
+        for j, world in enumerate(self.worlds):
+            power = world.step(self.q_target[j], self._arm_gravity_ff(world))
+            world.state_into(self.state, j, power)
+        self.feet.update(self.state.foot_contact, self.cfg.world.control_dt)
+        self.actions[:, 1:] = self.actions[:, :-1]
+        self.actions[:, 0] = a
+        self.context = ctx = self._context(qd_prev)
+        self.obs.update(ctx, a, self.rngs, self.noise_scale)
+        reward, terms = self.reward.weighted(ctx)
+        self.steps += 1
+        terminated = fallen(ctx, self.cfg.terminations)
+        truncated = (self.steps >= self.max_steps) & ~terminated
+        self._record(reward, terms)
+        infos = [{} for _ in range(self.num_envs)]
+        for j in np.flatnonzero(terminated | truncated):
+            infos[j]["llc_episode"] = self._episode_summary(j, bool(terminated[j]))
+        return self._observation(), reward, terminated, truncated, infos
 
     # ---- internals --------------------------------------------------------------------
-    def _context(self, state, qd_prev) -> StepContext:
+    def _context(self, qd_prev: np.ndarray) -> StepContext:
         return build_context(
-            state,
+            self.state,
             self.cmd,
             dt=self.cfg.world.control_dt,
             lam=self.lam,
@@ -157,49 +228,48 @@ class LLCEnv(gym.Env):
             feet=self.feet,
         )
 
-    def _arm_gravity_ff(self) -> np.ndarray | None:
+    def _arm_gravity_ff(self, world: SimWorld) -> np.ndarray | None:
         if not self.robot.arm_gravity_compensation:
             return None
         ff = np.zeros(len(self.robot.actuated))
-        ff[self.n_legs :] = self.world.gravity_torques()[self.n_legs :]
+        ff[self.n_legs :] = world.gravity_torques()[self.n_legs :]
         return ff
 
     def _observation(self) -> dict[str, np.ndarray]:
         return {"actor": self.obs.actor(), "critic": self.obs.critic()}
 
     def tracking_errors(self) -> np.ndarray:
-        """(planar velocity, yaw rate, height, roll, pitch) errors of the current step (DESIGN.md §5)."""
-        c = self.ctx
-        return np.array(
-            [
-                float(np.linalg.norm(c.lin_vel_h[:2] - c.cmd.vel[:2])),
-                abs(c.ang_vel_h[2] - c.cmd.vel[2]),
-                abs(c.height - c.cmd.base[0]),
-                abs(c.roll - c.cmd.base[1]),
-                abs(c.pitch - c.cmd.base[2]),
-            ]
-        )
+        """(num_envs, 5): planar velocity, yaw rate, height, roll, pitch errors of the current step
+        (DESIGN.md §5)."""
+        c = self.context
+        out = np.empty((self.num_envs, len(ERROR_NAMES)))
+        dv = c.lin_vel_h[:, :2] - c.cmd.vel[:, :2]
+        out[:, 0] = np.sqrt(np.vecdot(dv, dv))
+        out[:, 1] = np.abs(c.ang_vel_h[:, 2] - c.cmd.vel[:, 2])
+        out[:, 2:] = np.abs(c.torso - c.cmd.base)
+        return out
 
-    def _record(self, reward: float, parts: dict[str, float], power: float) -> None:
-        ep = self.episode
-        ep["reward"] += reward
-        for k, v in parts.items():
-            ep["terms"][k] = ep["terms"].get(k, 0.0) + v
-        ep["power"] += power
-        if self.t > self.settle_steps:
-            ep["errors"] += self.tracking_errors()
-            ep["n_err"] += 1
+    def _record(self, reward: np.ndarray, terms: np.ndarray) -> None:
+        ep = self.episodes
+        ep.reward += reward
+        ep.terms += terms.T
+        ep.power += self.state.power
+        settled = self.steps > self.settle_steps
+        if settled.any():
+            ep.errors += np.where(settled[:, None], self.tracking_errors(), 0.0)
+            ep.n_err += settled
 
-    def _episode_summary(self, fell: bool) -> dict:
-        ep, n = self.episode, max(self.t, 1)
-        errs = ep["errors"] / ep["n_err"] if ep["n_err"] else np.full(5, np.nan)
+    def _episode_summary(self, j: int, fell: bool) -> dict:
+        ep, t = self.episodes, int(self.steps[j])
+        n = max(t, 1)
+        errs = ep.errors[j] / ep.n_err[j] if ep.n_err[j] else np.full(len(ERROR_NAMES), np.nan)
         return {
-            "reward": ep["reward"],
-            "length": self.t,
+            "reward": float(ep.reward[j]),
+            "length": t,
             "fell": fell,
-            "terms": {k: v / n for k, v in ep["terms"].items()},
-            "errors": dict(zip(("vel_xy", "yaw_rate", "height", "roll", "pitch"), errs.tolist())),
-            "power": ep["power"] / n,
+            "terms": {k: float(v) / n for k, v in zip(self.reward.names, ep.terms[j])},
+            "errors": dict(zip(ERROR_NAMES, errs.tolist())),
+            "power": float(ep.power[j]) / n,
             "curriculum": self.lam,
         }
 
@@ -209,4 +279,5 @@ class LLCEnv(gym.Env):
         return render_frame(self.world, self.ctx)
 
     def close(self) -> None:
-        self.world.close()
+        for world in self.worlds:
+            world.close()

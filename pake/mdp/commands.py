@@ -8,7 +8,7 @@ with c_base they form the partial reference, whose FK gives the EE target in H.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import torch
@@ -42,19 +42,44 @@ class CommandRanges:
 
 @dataclass
 class Commands:
-    """One episode's commands, everything in the heading frame H."""
+    """One episode's commands, everything in the heading frame H; or a batch of envs' commands
+    (a leading env dimension on every field, see :meth:`batch`)."""
 
     vel: np.ndarray  # (3,) vx, vy [m/s], wz [rad/s]
     base: np.ndarray  # (3,) h [m], roll, pitch [rad]
     arm: np.ndarray  # (6,) arm joint targets [rad]
     ee_pos: np.ndarray = field(default_factory=lambda: np.zeros(3))  # EE target position in H
     ee_rot: np.ndarray = field(default_factory=lambda: np.eye(3))  # EE target rotation in H
-    standing: bool = False
+    standing: bool | np.ndarray = False
 
     @property
     def reference(self) -> np.ndarray:
         """The 9-D partial reference (h, roll, pitch, arm joints)."""
-        return np.concatenate((self.base, self.arm))
+        return np.concatenate((self.base, self.arm), axis=-1)
+
+    @classmethod
+    def batch(cls, n: int, n_arm: int = 6) -> Commands:
+        """Commands of ``n`` envs, to be filled row by row with :meth:`put`."""
+        return cls(
+            vel=np.zeros((n, 3)),
+            base=np.zeros((n, 3)),
+            arm=np.zeros((n, n_arm)),
+            ee_pos=np.zeros((n, 3)),
+            ee_rot=np.tile(np.eye(3), (n, 1, 1)),
+            standing=np.zeros(n, dtype=bool),
+        )
+
+    def put(self, j: int, cmd: Commands) -> None:
+        """Write one env's commands into row ``j`` of this batch."""
+        for f in fields(self):
+            getattr(self, f.name)[j] = getattr(cmd, f.name)
+
+    def row(self, j: int) -> Commands:
+        """Env ``j``'s commands (views into the batch; ``standing`` a bool)."""
+        return Commands(
+            vel=self.vel[j], base=self.base[j], arm=self.arm[j], ee_pos=self.ee_pos[j], ee_rot=self.ee_rot[j],
+            standing=bool(self.standing[j]),
+        )  # fmt: skip
 
 
 def lerp_range(r: tuple[Range, Range], u: float) -> Range:

@@ -1,38 +1,42 @@
 """The quantities of one control step, computed once and shared by every MDP term.
 
 Everything is expressed in the heading frame H (DESIGN.md §4) unless the name says otherwise
-(``_b``: base frame, ``_w``: world).
+(``_b``: base frame, ``_w``: world). A context holds one env's step or a batch of envs' steps
+(a leading env dimension on every array): the LLC env computes its terms for all of a worker's
+envs at once, because per-env NumPy calls on 3-vectors cost more than the physics they describe.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from pake.mdp.commands import Commands
-from pake.mdp.frames import quat_xyzw_to_matrix, roll_pitch_in_heading, rot_z, yaw_of
+from pake.mdp.frames import roll_pitch_in_heading, rot_z, yaw_of
 from pake.sim.world import RobotState
-
-GRAVITY_W = np.array([0.0, 0.0, -1.0])
 
 
 class FeetTimers:
-    """Air and stance durations per foot, and the air time of a swing that just ended."""
+    """Air and stance durations per foot, and the air time of a swing that just ended; arrays of
+    shape ``batch + (n_feet,)``."""
 
-    def __init__(self, n_feet: int):
-        self.air = np.zeros(n_feet)
-        self.stance = np.zeros(n_feet)
-        self.last_air = np.zeros(n_feet)
-        self.touchdown = np.zeros(n_feet, dtype=bool)
-        self.contact = np.ones(n_feet, dtype=bool)
+    def __init__(self, n_feet: int, batch: tuple[int, ...] = ()):
+        shape = (*batch, n_feet)
+        self.air = np.zeros(shape)
+        self.stance = np.zeros(shape)
+        self.last_air = np.zeros(shape)
+        self.touchdown = np.zeros(shape, dtype=bool)
+        self.contact = np.ones(shape, dtype=bool)
 
-    def reset(self, contact: np.ndarray) -> None:
-        self.air[:] = 0.0
-        self.stance[:] = 0.0
-        self.last_air[:] = 0.0
-        self.touchdown[:] = False
-        self.contact = contact.copy()
+    def reset(self, contact: np.ndarray, j: int | slice = slice(None)) -> None:
+        """Zero the timers of env ``j`` (all envs by default), its feet in ``contact``."""
+        self.air[j] = 0.0
+        self.stance[j] = 0.0
+        self.last_air[j] = 0.0
+        self.touchdown[j] = False
+        self.contact[j] = contact
 
     def update(self, contact: np.ndarray, dt: float) -> None:
         self.touchdown = contact & ~self.contact
@@ -40,6 +44,13 @@ class FeetTimers:
         self.air = np.where(contact, 0.0, self.air + dt)
         self.stance = np.where(contact, self.stance + dt, 0.0)
         self.contact = contact.copy()
+
+    def row(self, j: int) -> FeetTimers:
+        """The timers of env ``j`` of a batch (views)."""
+        out = FeetTimers.__new__(FeetTimers)
+        for k in ("air", "stance", "last_air", "touchdown", "contact"):
+            setattr(out, k, getattr(self, k)[j])
+        return out
 
 
 @dataclass
@@ -54,11 +65,12 @@ class StepContext:
     feet: FeetTimers
     # derived
     r_base_w: np.ndarray
-    yaw: float
+    yaw: float | np.ndarray
     r_base_h: np.ndarray
-    height: float
-    roll: float
-    pitch: float
+    torso: np.ndarray  # (3,) height, roll, pitch — what c_base commands
+    height: float | np.ndarray  # views into ``torso``
+    roll: float | np.ndarray
+    pitch: float | np.ndarray
     lin_vel_h: np.ndarray
     ang_vel_h: np.ndarray
     ang_vel_b: np.ndarray
@@ -73,6 +85,26 @@ class StepContext:
     def q_accel(self) -> np.ndarray:
         return (self.state.qd - self.qd_prev) / self.dt
 
+    def row(self, j: int) -> StepContext:
+        """Env ``j``'s step of a batched context (views; for plots, metrics and overlays)."""
+
+        def pick(v):
+            if hasattr(v, "row"):
+                return v.row(j)
+            return v[j] if isinstance(v, np.ndarray) else v
+
+        return StepContext(**{f.name: pick(getattr(self, f.name)) for f in dataclasses.fields(self)})
+
+
+def _t(r: np.ndarray) -> np.ndarray:
+    """Transpose of (..., 3, 3) rotations."""
+    return np.swapaxes(r, -1, -2)
+
+
+def _apply(r: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """r @ v for (..., 3, 3) rotations and (..., 3) vectors."""
+    return (r @ v[..., None])[..., 0]
+
 
 def build_context(
     state: RobotState,
@@ -85,12 +117,15 @@ def build_context(
     q_nominal: np.ndarray,
     feet: FeetTimers,
 ) -> StepContext:
-    r_w = quat_xyzw_to_matrix(state.base_quat)
+    r_w = state.base_rot
     yaw = yaw_of(r_w)
     r_yaw = rot_z(yaw)
-    r_h = r_yaw.T @ r_w
+    r_yaw_t, r_w_t = _t(r_yaw), _t(r_w)
+    r_h = r_yaw_t @ r_w
     roll, pitch = roll_pitch_in_heading(r_h)
-    origin = np.array([state.base_pos[0], state.base_pos[1], 0.0])
+    torso = np.stack((state.base_pos[..., 2], roll, pitch), axis=-1)
+    origin = state.base_pos.copy()
+    origin[..., 2] = 0.0
     return StepContext(
         state=state,
         cmd=cmd,
@@ -103,16 +138,17 @@ def build_context(
         r_base_w=r_w,
         yaw=yaw,
         r_base_h=r_h,
-        height=float(state.base_pos[2]),
-        roll=roll,
-        pitch=pitch,
-        lin_vel_h=r_yaw.T @ state.base_lin_vel,
-        ang_vel_h=r_yaw.T @ state.base_ang_vel,
-        ang_vel_b=r_w.T @ state.base_ang_vel,
-        lin_vel_b=r_w.T @ state.base_lin_vel,
-        gravity_b=r_w.T @ GRAVITY_W,
-        ee_pos_h=r_yaw.T @ (state.ee_pos - origin),
-        ee_rot_h=r_yaw.T @ quat_xyzw_to_matrix(state.ee_quat),
-        foot_pos_h=(state.foot_pos - origin) @ r_yaw,
+        torso=torso,
+        height=torso[..., 0],
+        roll=torso[..., 1],
+        pitch=torso[..., 2],
+        lin_vel_h=_apply(r_yaw_t, state.base_lin_vel),
+        ang_vel_h=_apply(r_yaw_t, state.base_ang_vel),
+        ang_vel_b=_apply(r_w_t, state.base_ang_vel),
+        lin_vel_b=_apply(r_w_t, state.base_lin_vel),
+        gravity_b=-r_w[..., 2, :],  # R_wᵀ (0, 0, −1)
+        ee_pos_h=_apply(r_yaw_t, state.ee_pos - origin),
+        ee_rot_h=r_yaw_t @ state.ee_rot,
+        foot_pos_h=(state.foot_pos - origin[..., None, :]) @ r_yaw,
         foot_vel_h=state.foot_vel @ r_yaw,
     )

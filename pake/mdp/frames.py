@@ -1,4 +1,7 @@
-"""Frame helpers on single poses (NumPy, hot path): heading frame, roll/pitch, 6-D rotation."""
+"""Frame helpers (NumPy, hot path): heading frame, roll/pitch, 6-D rotation.
+
+``yaw_of``, ``rot_z``, ``roll_pitch_in_heading`` and ``rot6d`` take one pose or a batch (leading
+dimensions), so the LLC's MDP terms run on all of a worker's envs at once."""
 
 from __future__ import annotations
 
@@ -18,26 +21,33 @@ def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
-def yaw_of(r: np.ndarray) -> float:
-    """Heading (yaw) of a rotation matrix: the direction of its x axis in the ground plane."""
-    return math.atan2(r[1, 0], r[0, 0])
+def yaw_of(r: np.ndarray) -> np.ndarray:
+    """Heading (yaw) of rotation matrices (..., 3, 3): the direction of the x axis in the ground plane."""
+    return np.arctan2(r[..., 1, 0], r[..., 0, 0])
 
 
-def rot_z(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+def rot_z(yaw: float | np.ndarray) -> np.ndarray:
+    """Rotations (..., 3, 3) about z by ``yaw`` (a float or an array of them)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    r = np.zeros(np.shape(yaw) + (3, 3))
+    r[..., 0, 0] = c
+    r[..., 0, 1] = -s
+    r[..., 1, 0] = s
+    r[..., 1, 1] = c
+    r[..., 2, 2] = 1.0
+    return r
 
 
-def roll_pitch_in_heading(r_h: np.ndarray) -> tuple[float, float]:
-    """(roll, pitch) of a base orientation given in H, where R = R_y(pitch)·R_x(roll)."""
-    pitch = math.asin(max(-1.0, min(1.0, -r_h[2, 0])))
-    roll = math.atan2(r_h[2, 1], r_h[2, 2])
+def roll_pitch_in_heading(r_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(roll, pitch) of base orientations (..., 3, 3) given in H, where R = R_y(pitch)·R_x(roll)."""
+    pitch = np.arcsin(np.clip(-r_h[..., 2, 0], -1.0, 1.0))
+    roll = np.arctan2(r_h[..., 2, 1], r_h[..., 2, 2])
     return roll, pitch
 
 
 def rot6d(r: np.ndarray) -> np.ndarray:
-    """Continuous 6-D rotation representation: the first two columns (Zhou et al. 2019)."""
-    return np.concatenate((r[:, 0], r[:, 1]))
+    """Continuous 6-D rotation representation of (..., 3, 3): the first two columns (Zhou et al. 2019)."""
+    return np.concatenate((r[..., :, 0], r[..., :, 1]), axis=-1)
 
 
 def rot_rp(roll: float, pitch: float) -> np.ndarray:

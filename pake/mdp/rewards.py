@@ -9,7 +9,6 @@ can shrink but never dominate the task reward. Every term's weighted value is lo
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -23,96 +22,98 @@ FOOT_CLEARANCE_TARGET = 0.10  # h_tar = 0.10 m (table note)
 B_HEIGHT = 0.5  # B = 10·sqrt((0.5 − c_b,0)² + c_b,2²) (table note)
 
 
-def _s(ctx: StepContext) -> float:
-    return STANDING_FACTOR if ctx.cmd.standing else 1.0
+def _s(ctx: StepContext) -> float | np.ndarray:
+    return np.where(ctx.cmd.standing, STANDING_FACTOR, 1.0)
+
+
+def _sq(v: np.ndarray) -> np.ndarray:
+    """‖v‖² over the last axis."""
+    return np.vecdot(v, v)
 
 
 # ---- task terms (r_pos) -------------------------------------------------------------------
-def velocity_tracking(ctx: StepContext, sigma: float = 1.0) -> float:
+def velocity_tracking(ctx: StepContext, sigma: float = 1.0) -> np.ndarray:
     """exp(−(‖v_xy − v*_xy‖² + 1.5 (ω_z − ω*_z)²) / σ) in H; the table's kernel is σ = 1."""
-    v, c = ctx.lin_vel_h, ctx.cmd.vel
-    ev = (v[0] - c[0]) ** 2 + (v[1] - c[1]) ** 2
-    ew = (ctx.ang_vel_h[2] - c[2]) ** 2
-    return math.exp(-(ev + 1.5 * ew) / sigma)
+    ev = _sq(ctx.lin_vel_h[..., :2] - ctx.cmd.vel[..., :2])
+    ew = (ctx.ang_vel_h[..., 2] - ctx.cmd.vel[..., 2]) ** 2
+    return np.exp(-(ev + 1.5 * ew) / sigma)
 
 
-def ee_pose_tracking(ctx: StepContext, sigma: float = 0.05) -> float:
+def ee_pose_tracking(ctx: StepContext, sigma: float = 0.05) -> np.ndarray:
     """exp(−(‖p − p*‖² + ‖r6 − r6*‖²)/σ): the table's squared pose error, made a bounded task
     reward (it sits among the task terms; the table gives only the error)."""
     dp = ctx.ee_pos_h - ctx.cmd.ee_pos
-    dr = (ctx.ee_rot_h[:, :2] - ctx.cmd.ee_rot[:, :2]).ravel()  # the 6-D representations
-    return math.exp(-(float(dp @ dp) + float(dr @ dr)) / sigma)
+    dr = ctx.ee_rot_h[..., :, :2] - ctx.cmd.ee_rot[..., :, :2]  # the 6-D representations
+    return np.exp(-(_sq(dp) + _sq(dr).sum(-1)) / sigma)
 
 
-def airtime(ctx: StepContext, target: float = 0.25) -> float:
+def airtime(ctx: StepContext, target: float = 0.25) -> np.ndarray:
     """Σ_i r_air,i(T_s, T_a): at each touchdown, the finished swing's air time minus a target
     (capped), so steps of ≳ target seconds pay; while standing, feet in stance pay instead."""
-    if ctx.cmd.standing:
-        return float(np.mean(ctx.feet.contact))
-    if not ctx.feet.touchdown.any():
-        return 0.0
-    gain = np.clip(ctx.feet.last_air - target, -target, target)
-    return float(gain[ctx.feet.touchdown].sum())
+    gain = np.minimum(np.maximum(ctx.feet.last_air - target, -target), target)
+    moving = np.vecdot(gain, ctx.feet.touchdown)
+    if not np.any(ctx.cmd.standing):
+        return moving
+    return np.where(ctx.cmd.standing, ctx.feet.contact.mean(-1), moving)
 
 
 # ---- penalties (r_neg) ---------------------------------------------------------------------
-def foot_slip(ctx: StepContext) -> float:
+def foot_slip(ctx: StepContext) -> np.ndarray:
     """λ_c Σ_i ‖(v_f,i)_xy‖² over feet in contact (flat ground: the contact frame is H)."""
-    v = ctx.foot_vel_h[ctx.state.foot_contact, :2]
-    return ctx.lam * float(np.einsum("ij,ij->", v, v))
+    return ctx.lam * np.vecdot(_sq(ctx.foot_vel_h[..., :2]), ctx.state.foot_contact)
 
 
-def foot_clearance(ctx: StepContext) -> float:
+def foot_clearance(ctx: StepContext) -> np.ndarray:
     """Σ_i (p_f,i,z − h_tar)² ‖(R_bᵀ v_f,i)_xy‖: swinging feet should lift to h_tar."""
-    v_b = ctx.state.foot_vel @ ctx.r_base_w[:, :2]  # rows: (R_bᵀ v)_xy
-    speed = np.sqrt(np.einsum("ij,ij->i", v_b, v_b))
-    dz = ctx.foot_pos_h[:, 2] - FOOT_CLEARANCE_TARGET
-    return float((dz * dz) @ speed)
+    v_b = ctx.state.foot_vel @ ctx.r_base_w[..., :, :2]  # rows: (R_bᵀ v)_xy
+    speed = np.sqrt(_sq(v_b))
+    dz = ctx.foot_pos_h[..., 2] - FOOT_CLEARANCE_TARGET
+    return np.vecdot(dz * dz, speed)
 
 
-def torso_posture(ctx: StepContext) -> float:
+def torso_posture(ctx: StepContext) -> np.ndarray:
     """s [(h − c_b,0)² + (ξ − c_b,1)² + (θ − c_b,2)²]."""
-    c = ctx.cmd.base
-    return _s(ctx) * ((ctx.height - c[0]) ** 2 + (ctx.roll - c[1]) ** 2 + (ctx.pitch - c[2]) ** 2)
+    return _s(ctx) * _sq(ctx.torso - ctx.cmd.base)
 
 
-def nominal_pose(ctx: StepContext) -> float:
+def nominal_pose(ctx: StepContext) -> np.ndarray:
     """s λ_c / (B + 1) (‖q_leg − q⁰_leg‖ + ‖q_arm − q⁰_arm‖), B = 10 √((0.5 − c_b,0)² + c_b,2²):
     far-from-default torso commands need far-from-nominal legs, so the pull is relaxed."""
     c = ctx.cmd.base
-    b = 10.0 * math.sqrt((B_HEIGHT - c[0]) ** 2 + c[2] ** 2)
+    b = 10.0 * np.sqrt((B_HEIGHT - c[..., 0]) ** 2 + c[..., 2] ** 2)
     dq = ctx.state.q - ctx.q_nominal
-    n_leg = len(dq) - 6
-    leg, arm = dq[:n_leg], dq[n_leg:]
-    return _s(ctx) * ctx.lam / (b + 1.0) * (math.sqrt(leg @ leg) + math.sqrt(arm @ arm))
+    n_leg = dq.shape[-1] - 6
+    norms = np.sqrt(_sq(dq[..., :n_leg])) + np.sqrt(_sq(dq[..., n_leg:]))
+    return _s(ctx) * ctx.lam / (b + 1.0) * norms
 
 
-def base_regularization(ctx: StepContext) -> float:
+def base_regularization(ctx: StepContext) -> np.ndarray:
     """v_z² + 0.02|ω_x| + 0.02|ω_y| (base frame)."""
-    return ctx.lin_vel_b[2] ** 2 + 0.02 * abs(ctx.ang_vel_b[0]) + 0.02 * abs(ctx.ang_vel_b[1])
+    w = np.abs(ctx.ang_vel_b)
+    return ctx.lin_vel_b[..., 2] ** 2 + 0.02 * w[..., 0] + 0.02 * w[..., 1]
 
 
-def torque(ctx: StepContext) -> float:
+def torque(ctx: StepContext) -> np.ndarray:
     """‖τ‖² over all actuators."""
-    return float(np.dot(ctx.state.tau, ctx.state.tau))
+    return _sq(ctx.state.tau)
 
 
-def joint_velocity(ctx: StepContext) -> float:
+def joint_velocity(ctx: StepContext) -> np.ndarray:
     """λ_c ‖q̇‖²."""
-    return ctx.lam * float(np.dot(ctx.state.qd, ctx.state.qd))
+    return ctx.lam * _sq(ctx.state.qd)
 
 
-def joint_acceleration(ctx: StepContext) -> float:
+def joint_acceleration(ctx: StepContext) -> np.ndarray:
     """λ_c ‖q̈‖², q̈ from consecutive control steps."""
-    acc = ctx.q_accel
-    return ctx.lam * float(np.dot(acc, acc))
+    return ctx.lam * _sq(ctx.q_accel)
 
 
-def action_smoothness(ctx: StepContext) -> float:
+def action_smoothness(ctx: StepContext) -> np.ndarray:
     """λ_c S(a), S(a) = 0.5 ‖a_{t−3} + a_{t−1} − 2 a_{t−2}‖² + ‖a_{t−1} − a_{t−2}‖²."""
-    a1, a2, a3 = ctx.actions
+    a = ctx.actions
+    a1, a2, a3 = a[..., 0, :], a[..., 1, :], a[..., 2, :]
     d2, d1 = a3 + a1 - 2 * a2, a1 - a2
-    return ctx.lam * (0.5 * float(d2 @ d2) + float(d1 @ d1))
+    return ctx.lam * (0.5 * _sq(d2) + _sq(d1))
 
 
 TERMS: dict[str, tuple[Callable[[StepContext], float], str]] = {
@@ -163,7 +164,8 @@ class RewardConfig:
 
 
 class Reward:
-    """The active terms of a :class:`RewardConfig`, combined as r_pos · exp(0.1 r_neg)."""
+    """The active terms of a :class:`RewardConfig`, combined as r_pos · exp(0.1 r_neg); on one
+    env's context (floats) or a batch's (arrays, one value per env)."""
 
     def __init__(self, cfg: RewardConfig):
         self.terms = []
@@ -171,17 +173,27 @@ class Reward:
             scale = getattr(cfg, name)
             if scale != 0.0:
                 params = {k: getattr(cfg, f) for k, f in TERM_PARAMS.get(name, {}).items()}
-                self.terms.append((name, functools.partial(fn, **params) if params else fn, group, scale))
+                sign = 1.0 if group == "pos" else -1.0  # penalties are given as magnitudes
+                self.terms.append((name, functools.partial(fn, **params) if params else fn, group, sign * scale))
 
-    def __call__(self, ctx: StepContext) -> tuple[float, dict[str, float]]:
-        r_pos, r_neg, parts = 0.0, 0.0, {}
-        for name, fn, group, scale in self.terms:
-            v = scale * fn(ctx)
-            if group == "pos":
-                r_pos += v
-                parts[name] = v
-            else:
-                r_neg -= v
-                parts[name] = -v
+        self.names = [t[0] for t in self.terms]
+        self._weights = np.array([t[3] for t in self.terms])
+        self._pos = np.array([t[2] == "pos" for t in self.terms])
+
+    def weighted(self, ctx: StepContext) -> tuple[np.ndarray, np.ndarray]:
+        """(r, the weighted terms stacked in the order of :attr:`names`): shapes () and
+        (n_terms,) for one env, (n,) and (n_terms, n) for a batch."""
+        values = np.empty((len(self.terms), *np.shape(ctx.height)))
+        for i, (_, fn, _, _) in enumerate(self.terms):
+            values[i] = fn(ctx)
+        values *= self._weights.reshape(-1, *[1] * (values.ndim - 1))
+        r_pos, r_neg = values[self._pos].sum(0), values[~self._pos].sum(0)
         # r_pos ≥ 0 keeps the product monotone in the penalties (airtime can be negative).
-        return max(r_pos, 0.0) * math.exp(NEG_GAIN * r_neg), parts
+        return np.maximum(r_pos, 0.0) * np.exp(NEG_GAIN * r_neg), values
+
+    def __call__(self, ctx: StepContext) -> tuple[float | np.ndarray, dict[str, float | np.ndarray]]:
+        """r and each weighted term, of one env (floats) or of a batch (one value per env)."""
+        r, values = self.weighted(ctx)
+        if r.ndim == 0:
+            return float(r), {k: float(v) for k, v in zip(self.names, values)}
+        return r, dict(zip(self.names, values))

@@ -13,13 +13,20 @@ from pake.rl.callbacks import CURVE_FILE, TrainingCallback
 from pake.rl.ppo_config import PPOConfig
 
 
-def make_vec_env(env_fn: Callable[[int], gym.Env], ppo: PPOConfig, seed: int, norm_path: Path | None = None):
-    """The batched vector env under a VecNormalize (fresh, or with saved statistics)."""
+def make_vec_env(
+    env_fn: Callable[[int], gym.Env],
+    ppo: PPOConfig,
+    seed: int,
+    norm_path: Path | None = None,
+    batch_fn: Callable[[list[int]], gym.Env] | None = None,
+):
+    """The batched vector env under a VecNormalize (fresh, or with saved statistics); with
+    ``batch_fn`` each worker steps its envs as batch envs (see :mod:`pake.rl.vec_env`)."""
     from stable_baselines3.common.vec_env import VecNormalize
 
     from pake.rl.vec_env import BatchedSubprocVecEnv
 
-    venv = BatchedSubprocVecEnv(env_fn, ppo.n_envs, ppo.n_workers)
+    venv = BatchedSubprocVecEnv(env_fn, ppo.n_envs, ppo.n_workers, batch_fn)
     venv.seed(seed)
     if norm_path is not None:
         norm = VecNormalize.load(str(norm_path), venv)

@@ -4,6 +4,10 @@ Why not SB3's SubprocVecEnv: it has one process per env and pickles every observ
 2 cores the per-message IPC and context switches cost more than the simulation (measured: 2
 single-env workers ≈ 1.5 k steps/s). Here a worker steps its whole group per message, and
 actions, observations, rewards and dones live in shared memory; only (rare) info dicts are pickled.
+
+With a ``batch_fn`` a worker holds its envs as two batch envs (one per half, see two-part
+stepping), each stepping all of its envs in one call (:class:`pake.llc.env.LLCEnv` with
+``num_envs`` > 1: the MDP terms run once on arrays instead of once per env).
 """
 
 from __future__ import annotations
@@ -20,6 +24,9 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 EnvFn = Callable[[int], gym.Env]
+# indices -> one env holding len(indices) envs, with ``num_envs``, ``reset_env(j, seed, options)``
+# -> (obs, info) and ``step_batch(actions)`` -> (obs, rewards, terminated, truncated, infos).
+BatchFn = Callable[[list[int]], gym.Env]
 
 
 def _shared(shape: tuple[int, ...], dtype) -> tuple:
@@ -38,30 +45,73 @@ def _views(blocks: dict) -> dict:
     return {k: _views(v) if isinstance(v, dict) else _view(v) for k, v in blocks.items()}
 
 
-def _part0_size(n: int) -> int:
+def part0_size(n: int) -> int:
     """Envs of a worker's group in part 0 of two-part stepping (the first half, rounded up)."""
     return (n + 1) // 2
 
 
-class _Group:
-    """The envs of one worker and the loop that serves the main process.
+class _EnvList:
+    """Single envs behind the batch interface: each steps on its own, or all in lockstep through
+    the env class's ``step_many(envs, actions) -> [(obs, reward, terminated, truncated, info),
+    ...]`` (the system env batches its KNF decodes and frozen-policy inference that way)."""
 
-    An env class may define ``step_many(envs, actions) -> [(obs, reward, terminated, truncated,
-    info), ...]`` to step all of a group's envs in lockstep (the system env batches its KNF
-    decodes and frozen-policy inference that way); otherwise each env steps on its own. The
-    group keeps SB3's episode statistics (``info["episode"]``, what a Monitor would add).
+    def __init__(self, envs: list[gym.Env]):
+        self.envs, self.num_envs = envs, len(envs)
+        self.step_many = getattr(type(envs[0]), "step_many", None)
+
+    def reset_env(self, j: int, seed=None, options=None):
+        kw = {"options": options} if options else {}
+        return self.envs[j].reset(seed=seed, **kw)
+
+    def step_batch(self, actions: np.ndarray):
+        if self.step_many is not None:
+            results = self.step_many(self.envs, list(actions))
+        else:
+            results = [env.step(a) for env, a in zip(self.envs, actions)]
+        obs, rew, term, trunc, infos = zip(*results)
+        keys = obs[0].keys()
+        return (
+            {k: np.stack([o[k] for o in obs]) for k in keys},
+            np.array(rew),
+            np.array(term),
+            np.array(trunc),
+            list(infos),
+        )
+
+
+class _Group:
+    """The envs of one worker, in two parts (the first and second half of its envs, for two-part
+    stepping), and the loop that serves the main process. Each part is one batch env
+    (``batch_fn``) or a list of single envs; the group keeps SB3's episode statistics
+    (``info["episode"]``, what a Monitor would add) and resets envs whose episode ended.
+
+    A batch env's methods and attributes are shared by its envs: ``call`` / ``get`` / ``set``
+    reach the batch once for each part that holds a requested env.
     """
 
-    def __init__(self, env_fn: EnvFn, indices: list[int], blocks: dict):
+    def __init__(self, env_fn: EnvFn, indices: list[int], blocks: dict, batch_fn: BatchFn | None = None):
         self.indices = indices
-        self.envs = [env_fn(i) for i in indices]
-        self.step_many = getattr(type(self.envs[0]), "step_many", None)
+        half = part0_size(len(indices))
+        slices = [indices[:half], indices[half:]]
+        self.part_indices = [list(ix) for ix in slices]  # a group of one env has an empty part 1
+        if batch_fn is not None:
+            self.parts = [batch_fn(ix) if ix else None for ix in self.part_indices]
+        else:
+            self.parts = [_EnvList([env_fn(i) for i in ix]) if ix else None for ix in self.part_indices]
+        # Full steps of single envs go through one list of them all (step_many then batches them all).
+        self.whole = None if batch_fn is not None else _EnvList([e for p in self.parts if p for e in p.envs])
         self.returns = np.zeros(len(indices))
         self.lengths = np.zeros(len(indices), dtype=np.int64)
         self.t0 = time.time()
         self.b = _views(blocks)
-        half = _part0_size(len(indices))
-        self.parts = [list(range(half)), list(range(half, len(indices)))]  # positions in self.envs
+
+    def _members(self):
+        """(part, row in the part, position in the group, global index) of every env."""
+        pos = 0
+        for part, ix in zip(self.parts, self.part_indices):
+            for row, i in enumerate(ix):
+                yield part, row, pos, i
+                pos += 1  # (an empty part has no rows)
 
     def _write(self, i: int, obs: dict) -> None:
         for k, v in obs.items():
@@ -69,45 +119,61 @@ class _Group:
 
     def reset(self, seeds: list, options: list) -> list[dict]:
         infos = []
-        for j, (env, i) in enumerate(zip(self.envs, self.indices)):
-            kw = {"options": options[i]} if options[i] else {}
-            obs, info = env.reset(seed=seeds[i], **kw)
-            self.returns[j], self.lengths[j] = 0.0, 0
+        for part, row, pos, i in self._members():
+            obs, info = part.reset_env(row, seeds[i], options[i] or None)
+            self.returns[pos], self.lengths[pos] = 0.0, 0
             self._write(i, obs)
             infos.append(info)
         return infos
 
-    def step(self, part: int | None = None) -> list[dict]:
-        """Step the group's envs, or only those of ``part`` (see :meth:`BatchedSubprocVecEnv.step_part_async`)."""
+    def _step_part(self, part, ix: list[int], offset: int) -> list[dict]:
+        if not ix:
+            return []
         b = self.b
-        js = range(len(self.envs)) if part is None else self.parts[part]
-        envs = [self.envs[j] for j in js]
-        actions = [b["actions"][self.indices[j]] for j in js]
-        if self.step_many is not None:
-            results = self.step_many(envs, actions)
-        else:
-            results = [env.step(a) for env, a in zip(envs, actions)]
-        infos = []
-        for j, env, (obs, rew, terminated, truncated, info) in zip(js, envs, results):
-            i = self.indices[j]
-            b["rewards"][i] = rew
-            self.returns[j] += rew
-            self.lengths[j] += 1
-            done = terminated or truncated
-            b["dones"][i] = done
-            info["TimeLimit.truncated"] = truncated and not terminated
-            if done:
-                info["terminal_observation"] = obs
+        obs, rew, terminated, truncated, infos = part.step_batch(b["actions"][ix])
+        for k, v in obs.items():
+            b["obs"][k][ix] = v
+        b["rewards"][ix] = rew
+        b["dones"][ix] = terminated | truncated
+        for row in range(len(ix)):
+            pos, info = offset + row, infos[row]
+            self.returns[pos] += rew[row]
+            self.lengths[pos] += 1
+            info["TimeLimit.truncated"] = bool(truncated[row] and not terminated[row])
+            if terminated[row] or truncated[row]:
+                info["terminal_observation"] = {k: v[row].copy() for k, v in obs.items()}
                 info["episode"] = {
-                    "r": float(self.returns[j]),
-                    "l": int(self.lengths[j]),
+                    "r": float(self.returns[pos]),
+                    "l": int(self.lengths[pos]),
                     "t": round(time.time() - self.t0, 6),
                 }
-                self.returns[j], self.lengths[j] = 0.0, 0
-                obs, _ = env.reset()
-            self._write(i, obs)
-            infos.append(info)
+                self.returns[pos], self.lengths[pos] = 0.0, 0
+                self._write(ix[row], part.reset_env(row)[0])
         return infos
+
+    def step(self, part: int | None = None) -> list[dict]:
+        """Step the group's envs, or only those of ``part`` (see :meth:`BatchedSubprocVecEnv.step_part_async`)."""
+        if part is not None:
+            offset = sum(len(ix) for ix in self.part_indices[:part])
+            return self._step_part(self.parts[part], self.part_indices[part], offset)
+        if self.whole is not None:
+            return self._step_part(self.whole, self.indices, 0)
+        infos, offset = [], 0
+        for p, ix in zip(self.parts, self.part_indices):
+            infos += self._step_part(p, ix, offset)
+            offset += len(ix)
+        return infos
+
+    def _targets(self, idx: set[int]):
+        """(object, count) for each env object holding requested envs: a single env once, a
+        batch env once for all of its requested envs."""
+        for part, ix in zip(self.parts, self.part_indices):
+            if part is None:
+                continue
+            if isinstance(part, _EnvList):
+                yield from ((e, 1) for e, i in zip(part.envs, ix) if i in idx)
+            elif n := sum(i in idx for i in ix):
+                yield part, n
 
     def handle(self, cmd: str, data: Any) -> Any:
         """Run one command from the main process; the return value is the reply."""
@@ -117,22 +183,21 @@ class _Group:
             return self.step(data)
         if cmd == "reset":
             return self.reset(*data)
-        mine = list(zip(self.envs, self.indices))
         if cmd == "call":
             name, args, kwargs, idx = data
-            return [getattr(e, name)(*args, **kwargs) for e, i in mine if i in idx]
+            return [r for obj, n in self._targets(idx) for r in [getattr(obj, name)(*args, **kwargs)] * n]
         if cmd == "get":
             name, idx = data
-            return [getattr(e, name) for e, i in mine if i in idx]
+            return [v for obj, n in self._targets(idx) for v in [getattr(obj, name)] * n]
         if cmd == "set":
             name, value, idx = data
-            for e, i in mine:
-                if i in idx:
-                    setattr(e, name, value)
+            for obj, _ in self._targets(idx):
+                setattr(obj, name, value)
             return None
         if cmd == "close":
-            for e in self.envs:
-                e.close()
+            for part in filter(None, self.parts):
+                for e in part.envs if isinstance(part, _EnvList) else [part]:
+                    e.close()
             return None
         raise ValueError(f"unknown vec env command {cmd!r}")
 
@@ -153,13 +218,13 @@ class _Group:
             return
 
 
-def _worker(remote, parent_remote, env_fn: EnvFn, indices: list[int], blocks: dict) -> None:
+def _worker(remote, parent_remote, env_fn: EnvFn, indices: list[int], blocks: dict, batch_fn: BatchFn | None) -> None:
     parent_remote.close()
     import torch
 
     torch.set_num_threads(1)
     try:
-        group = _Group(env_fn, indices, blocks)
+        group = _Group(env_fn, indices, blocks, batch_fn)
     except Exception:  # noqa: BLE001
         remote.send(("error", traceback.format_exc()))
         return
@@ -168,9 +233,11 @@ def _worker(remote, parent_remote, env_fn: EnvFn, indices: list[int], blocks: di
 
 
 class BatchedSubprocVecEnv(VecEnv):
-    """``n_envs`` envs over ``n_workers`` processes (0 workers: everything in this process)."""
+    """``n_envs`` envs over ``n_workers`` processes (0 workers: everything in this process).
+    ``env_fn(i)`` builds one env (also for the spaces); ``batch_fn``, if given, builds a worker's
+    envs as batch envs instead."""
 
-    def __init__(self, env_fn: EnvFn, n_envs: int, n_workers: int):
+    def __init__(self, env_fn: EnvFn, n_envs: int, n_workers: int, batch_fn: BatchFn | None = None):
         probe = env_fn(-1)  # spaces only
         obs_space, act_space = probe.observation_space, probe.action_space
         probe.close()
@@ -188,13 +255,15 @@ class BatchedSubprocVecEnv(VecEnv):
         self.remotes, self.procs = [], []
         self.closed = False
         if n_workers == 0:
-            self.local = _Group(env_fn, groups[0], self.blocks)
+            self.local = _Group(env_fn, groups[0], self.blocks, batch_fn)
         else:
             ctx = mp.get_context("fork" if sys.platform == "linux" else "spawn")
             for g in groups:
                 remote, work_remote = ctx.Pipe()
                 proc = ctx.Process(
-                    target=_worker, args=(work_remote, remote, env_fn, [int(i) for i in g], self.blocks), daemon=True
+                    target=_worker,
+                    args=(work_remote, remote, env_fn, [int(i) for i in g], self.blocks, batch_fn),
+                    daemon=True,
                 )
                 proc.start()
                 work_remote.close()
@@ -210,8 +279,8 @@ class BatchedSubprocVecEnv(VecEnv):
         # Two-part stepping: part 0 / 1 = the first / second half of every worker's envs (as
         # _Group.parts), so that each worker has work in both parts.
         halves = [
-            [int(i) for g in groups for i in g[: _part0_size(len(g))]],
-            [int(i) for g in groups for i in g[_part0_size(len(g)) :]],
+            [int(i) for g in groups for i in g[: part0_size(len(g))]],
+            [int(i) for g in groups for i in g[part0_size(len(g)) :]],
         ]
         self.part_indices = [np.array(h, dtype=np.int64) for h in halves]
         super().__init__(n_envs, obs_space, act_space)  # after the workers: it queries their render_mode

@@ -8,6 +8,7 @@ TORQUE_CONTROL (a PyBullet torque lasts one ``stepSimulation``), clipped to the 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -35,24 +36,46 @@ class WorldConfig:
 
 @dataclass
 class RobotState:
-    """Everything the MDP terms read, sampled once per control step (world frame, SI)."""
+    """Everything the MDP terms read, sampled once per control step (world frame, SI).
+
+    One robot's state, or a batch of them (every field gains a leading env dimension; the LLC
+    env keeps one batch for all of its worlds, and each world writes its row)."""
 
     base_pos: np.ndarray  # (3,) trunk link frame origin
     base_quat: np.ndarray  # (4,) x, y, z, w (PyBullet order) of the trunk link frame
+    base_rot: np.ndarray  # (3, 3) the same orientation as a matrix
     base_lin_vel: np.ndarray  # (3,) world
     base_ang_vel: np.ndarray  # (3,) world
     q: np.ndarray  # (18,) actuated joints in spec order
     qd: np.ndarray  # (18,)
     tau: np.ndarray  # (18,) motor torques of the last physics step
-    power: float  # mean Σ|τ·q̇| over the control step [W]
+    power: float | np.ndarray  # mean Σ|τ·q̇| over the control step [W]
     foot_pos: np.ndarray  # (4, 3)
     foot_vel: np.ndarray  # (4, 3)
     foot_contact: np.ndarray  # (4,) bool
     ee_pos: np.ndarray  # (3,)
     ee_quat: np.ndarray  # (4,) x, y, z, w
+    ee_rot: np.ndarray  # (3, 3)
     ee_lin_vel: np.ndarray  # (3,)
     ee_ang_vel: np.ndarray  # (3,)
-    fall_contact: bool  # a link listed as fall contact touches the ground
+    fall_contact: bool | np.ndarray  # a link listed as fall contact touches the ground
+
+    @classmethod
+    def zeros(cls, n: int, n_joints: int, n_feet: int) -> RobotState:
+        """A batch of ``n`` states, to be filled by :meth:`SimWorld.state_into`."""
+        shapes = {
+            "base_pos": (3,), "base_quat": (4,), "base_rot": (3, 3), "base_lin_vel": (3,), "base_ang_vel": (3,),
+            "q": (n_joints,), "qd": (n_joints,), "tau": (n_joints,), "power": (),
+            "foot_pos": (n_feet, 3), "foot_vel": (n_feet, 3), "foot_contact": (n_feet,),
+            "ee_pos": (3,), "ee_quat": (4,), "ee_rot": (3, 3), "ee_lin_vel": (3,), "ee_ang_vel": (3,),
+            "fall_contact": (),
+        }  # fmt: skip
+        bools = ("foot_contact", "fall_contact")
+        return cls(**{k: np.zeros((n, *v), dtype=bool if k in bools else float) for k, v in shapes.items()})
+
+    def row(self, j: int) -> RobotState:
+        """Robot ``j`` of a batch (views, no copies)."""
+        return RobotState(**{f.name: getattr(self, f.name)[j] for f in dataclasses.fields(self)})
 
 
 class SimWorld:
@@ -143,6 +166,13 @@ class SimWorld:
 
     # ---- sensing ----------------------------------------------------------------------
     def state(self, power: float = 0.0) -> RobotState:
+        """The robot's state now (a fresh single state; the env uses :meth:`state_into`)."""
+        out = RobotState.zeros(1, len(self.joint_ids), len(self.foot_ids))
+        self.state_into(out, 0, power)
+        return out.row(0)
+
+    def state_into(self, out: RobotState, j: int, power: float = 0.0) -> None:
+        """Write the robot's state now into row ``j`` of the batch ``out``."""
         body, cid = self.body, self.cid
         com_pos, com_orn = p.getBasePositionAndOrientation(body, physicsClientId=cid)
         base_pos, base_quat = p.multiplyTransforms(com_pos, com_orn, *self._com_inv)
@@ -151,7 +181,8 @@ class SimWorld:
         links = p.getLinkStates(
             body, self.foot_ids + [self.ee_id], computeLinkVelocity=1, computeForwardKinematics=1, physicsClientId=cid
         )
-        contact = np.zeros(len(self.foot_ids), dtype=bool)
+        contact = out.foot_contact[j]
+        contact[:] = False
         fall = False
         for c in p.getContactPoints(bodyA=body, bodyB=self.plane, physicsClientId=cid):
             link = c[3]
@@ -160,25 +191,23 @@ class SimWorld:
             elif link in self.foot_ids:
                 contact[self.foot_ids.index(link)] = True
         ee = links[-1]
-        feet = links[:-1]
-        return RobotState(
-            base_pos=np.asarray(base_pos),
-            base_quat=np.asarray(base_quat),
-            base_lin_vel=np.asarray(lin),
-            base_ang_vel=np.asarray(ang),
-            q=np.fromiter((s[0] for s in states), float, len(states)),
-            qd=np.fromiter((s[1] for s in states), float, len(states)),
-            tau=self._tau.copy(),
-            power=power,
-            foot_pos=np.array([f[4] for f in feet]),
-            foot_vel=np.array([f[6] for f in feet]),
-            foot_contact=contact,
-            ee_pos=np.asarray(ee[4]),
-            ee_quat=np.asarray(ee[5]),
-            ee_lin_vel=np.asarray(ee[6]),
-            ee_ang_vel=np.asarray(ee[7]),
-            fall_contact=fall,
-        )
+        out.base_pos[j] = base_pos
+        out.base_quat[j] = base_quat
+        out.base_rot[j].flat = p.getMatrixFromQuaternion(base_quat)
+        out.base_lin_vel[j] = lin
+        out.base_ang_vel[j] = ang
+        out.q[j] = [s[0] for s in states]
+        out.qd[j] = [s[1] for s in states]
+        out.tau[j] = self._tau
+        out.power[j] = power
+        out.foot_pos[j] = [f[4] for f in links[:-1]]
+        out.foot_vel[j] = [f[6] for f in links[:-1]]
+        out.ee_pos[j] = ee[4]
+        out.ee_quat[j] = ee[5]
+        out.ee_rot[j].flat = p.getMatrixFromQuaternion(ee[5])
+        out.ee_lin_vel[j] = ee[6]
+        out.ee_ang_vel[j] = ee[7]
+        out.fall_contact[j] = fall
 
     def close(self) -> None:
         if p.isConnected(self.cid):
