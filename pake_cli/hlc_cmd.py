@@ -70,11 +70,13 @@ def bench_hlc(
         Optional[str], typer.Option("--llc", help="llc artifact [default: an untrained local-profile policy].")
     ] = None,
     artifacts_dir: o.ArtifactsDir = None,
-    n_envs: Annotated[int, typer.Option(help="Envs in the group (one vector-env worker's share).")] = 16,
+    n_envs: Annotated[
+        int, typer.Option(help="Envs in the batch (a vector-env worker's share; half of it with ppo.overlap).")
+    ] = 16,
     seconds: Annotated[float, typer.Option(help="Timing window per measurement [s].")] = 5.0,
 ) -> None:
-    """System-env throughput for HLC training: envs stepped one by one vs in lockstep with batched
-    KNF decodes and LLC inference (one process, one torch thread, as in a vector-env worker)."""
+    """System-env throughput for HLC training: envs stepped one by one vs as one batch env (batched
+    KNF decodes, LLC inference and LLC terms; one process, one torch thread, as in a vector-env worker)."""
     from pake.bench.hlc import bench_hlc as run_bench
     from pake.bench.report import emit
     from pake_cli.app import err

@@ -97,34 +97,30 @@ def _record(name: str, ep: dict, summary: dict) -> dict:
 
 
 def _run(job) -> list[dict]:
-    """One worker's episodes of one method, ``lockstep`` at a time: an env class with
-    ``step_many`` (the system env) then batches its KNF decodes and policy inference over them.
-    Each episode is seeded on its own, so the grouping changes no targets or commands."""
+    """One worker's episodes of one method, ``lockstep`` at a time in one batched system env (its
+    KNF decodes, policy inference and LLC terms run once per step for all of them). Each episode
+    is seeded on its own, so the grouping changes no targets or commands; once the queue is
+    empty, slots without an episode step on idle (their results unused)."""
     name, inputs, items, lockstep = job
     torch.set_num_threads(1)
-    envs = [METHODS[name].build(inputs) for _ in range(max(1, min(lockstep, len(items))))]
-    step_many = getattr(type(envs[0]), "step_many", None)
+    env = METHODS[name].build(inputs, num_envs=max(1, min(lockstep, len(items))))
     queue, active, records = list(items), {}, []
 
     def start(j: int) -> None:
         ep = queue.pop(0)
-        envs[j].reset(seed=ep["seed"], options={"trajectory": ep["trajectory"], "velocity": ep["velocity"]})
+        env.reset_env(j, seed=ep["seed"], options={"trajectory": ep["trajectory"], "velocity": ep["velocity"]})
         active[j] = ep
 
-    for j in range(len(envs)):
-        if queue:
-            start(j)
+    for j in range(env.num_envs):
+        start(j)
     while active:
-        idx = list(active)
-        group = [envs[j] for j in idx]
-        results = step_many(group, [None] * len(group)) if step_many else [e.step(None) for e in group]
-        for j, (_, _, terminated, truncated, info) in zip(idx, results):
-            if terminated or truncated:
-                records.append(_record(name, active.pop(j), info["hlc_episode"]))
+        _, _, terminated, truncated, infos = env.step_batch(None)
+        for j in np.flatnonzero(terminated | truncated):
+            if j in active:
+                records.append(_record(name, active.pop(j), infos[j]["hlc_episode"]))
                 if queue:
                     start(j)
-    for e in envs:
-        e.close()
+    env.close()
     return records
 
 

@@ -105,15 +105,18 @@ def make_system_env(
     llc_dir: str | None,
     hlc_dir: str | None,
     learner: str,
-    index: int,
+    index: int | list[int],
 ) -> SystemEnv:
+    """The system env of vector-env slot ``index``, or one batched system env holding the slots
+    in the list ``index`` (a worker's envs; see pake.rl.vec_env)."""
     from pake.knf.decode import Knf
 
     spec = load_spec(robot)
     knf = Knf.load(knf_ref, knf_root, spec)
     llc = FrozenPolicy.load(llc_dir) if llc_dir else None
     hlc = FrozenPolicy.load(hlc_dir) if hlc_dir else None
-    return SystemEnv(spec, cfg, knf, llc_policy=llc, hlc_policy=hlc, learner=learner)
+    n = len(index) if isinstance(index, list) else 1
+    return SystemEnv(spec, cfg, knf, llc_policy=llc, hlc_policy=hlc, learner=learner, num_envs=n)
 
 
 # LLC env settings that define what the pretrained LLC observes and how its actions act.
@@ -190,7 +193,7 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
                     fn = functools.partial(env_fn, None, str(hlc_dir) if has_hlc else None, "llc")
                     norm = llc_dir / NORMALIZER_FILE
                 stage.log(f"phase {phase + 1}/{cfg.phases}: training the {part.upper()} for {steps:,} steps")
-                venv = make_vec_env(fn, p, seed, norm)
+                venv = make_vec_env(fn, p, seed, norm, batch_fn=fn)
                 try:
                     if part == "llc":
                         model = load_model(llc_dir / POLICY_FILE, venv, root / "tb", p.overlap, ppo=p)

@@ -15,7 +15,7 @@ def test_bench_sim_prints_the_design_contract():
         assert m[f"{key}_steps_per_s"] > 0, key
     assert r["env_vs_raw"] == pytest.approx(m["env_steps_per_s"] / m["raw_steps_per_s"], rel=0.01)
     assert r["env_single_vs_raw"] == pytest.approx(m["env_single_steps_per_s"] / m["raw_steps_per_s"], rel=0.01)
-    assert m["env_batch"] == 1  # 2 envs over 2 workers: each worker's two halves hold 1 and 0 envs
+    assert m["env_batch"] == 1  # 2 envs over 2 workers
     assert r["raw_parallel_scaling"] == pytest.approx(
         m["raw_parallel_steps_per_s"] / (2 * m["raw_steps_per_s"]), rel=0.01
     )

@@ -52,15 +52,15 @@ def test_action_to_latent_is_scaled_tanh(pipeline):
     obs2, r, term, trunc, info = env.step(np.zeros(12, np.float32))
     assert obs2["actor"].shape == obs["actor"].shape and np.isfinite(r)
     # The decoded reference became the LLC's torso command and arm targets.
-    ref = env.ref_applied
+    ref = env.ref_applied[0]
     assert np.allclose(env.llc.cmd.base[0], ref[:3]) and np.allclose(env.llc.q_target[0, 12:], ref[3:])
     env.close()
 
 
 @pytest.mark.parametrize("learner", ["hlc", "llc", None])
-def test_step_many_matches_stepping_each_env(pipeline, learner):
-    """The batched lockstep step (a worker's group) gives each env what its own step gives,
-    through episode ends (the smoke episodes are 0.5 s = 50 LLC steps)."""
+def test_batch_env_matches_stepping_each_env(pipeline, learner):
+    """A system env of 3 envs (a worker's batch) gives each env what its own one-env system env
+    gives, through episode ends (the smoke episodes are 0.5 s = 50 LLC steps)."""
     from pake.knf.decode import Knf
     from pake.rl.frozen import FrozenPolicy
 
@@ -69,32 +69,32 @@ def test_step_many_matches_stepping_each_env(pipeline, learner):
     llc = FrozenPolicy.load(hlc.path / "llc")
     frozen_hlc = FrozenPolicy.load(hlc.path / "hlc") if learner is None else None
     cfg = train_hlc.resolve_config(train_hlc.HLCTrainConfig, train_hlc.PROFILES, opts(root)).env
-
-    def make() -> list[SystemEnv]:
-        envs = [SystemEnv(SPEC, cfg, knf, llc_policy=llc, hlc_policy=frozen_hlc, learner=learner) for _ in range(3)]
-        for i, e in enumerate(envs):
-            e.reset(seed=i)
-        return envs
-
-    one, many = make(), make()
-    dim = 12
+    one = [SystemEnv(SPEC, cfg, knf, llc_policy=llc, hlc_policy=frozen_hlc, learner=learner) for _ in range(3)]
+    many = SystemEnv(SPEC, cfg, knf, llc_policy=llc, hlc_policy=frozen_hlc, learner=learner, num_envs=3)
+    for i, e in enumerate(one):
+        e.reset(seed=i)
+        many.reset_env(i, seed=i)
     rng = np.random.default_rng(0)
     ends = 0
     for _ in range(60):
-        actions = [rng.normal(0, 1, dim) if learner else None for _ in range(3)]
-        a = [e.step(x) for e, x in zip(one, actions)]
-        b = SystemEnv.step_many(many, actions)
-        for (oa, ra, ta, tra, _), (ob, rb, tb, trb, info), ea, eb in zip(a, b, one, many):
-            assert (ta, tra) == (tb, trb)
-            # Batched float32 decodes differ from single ones in the last bits, which the
-            # physics then amplifies a little: equal up to that, not bit for bit.
-            assert ra == pytest.approx(rb, rel=1e-3, abs=1e-5)
-            assert np.allclose(oa["actor"], ob["actor"], rtol=1e-3, atol=1e-3)
-            if tb or trb:
-                assert "hlc_episode" in info
+        actions = rng.normal(0, 1, (3, 12)) if learner else None
+        a = [e.step(None if actions is None else x) for e, x in zip(one, actions if learner else [None] * 3)]
+        obs, r, term, trunc, infos = many.step_batch(actions)
+        for j, ((oa, ra, ta, tra, info_a), ea) in enumerate(zip(a, one)):
+            assert (ta, tra) == (term[j], trunc[j])
+            # Batched float32 decodes and policy inference differ from single ones in the last
+            # bits, which the physics then amplifies a little: equal up to that, not bit for bit.
+            assert ra == pytest.approx(r[j], rel=1e-3, abs=1e-5)
+            assert np.allclose(oa["actor"], obs["actor"][j], rtol=1e-3, atol=1e-3)
+            if ta or tra:
+                assert "hlc_episode" in infos[j]
+                for k in ("ee_pos", "ee_ori"):
+                    assert infos[j]["hlc_episode"]["errors"][k] == pytest.approx(
+                        info_a["hlc_episode"]["errors"][k], rel=1e-2, abs=1e-4
+                    )
                 ends += 1
                 ea.reset(seed=ends)
-                eb.reset(seed=ends)
+                many.reset_env(j, seed=ends)
     assert ends >= 3
 
 

@@ -110,8 +110,14 @@ def test_batched_vec_env_matches_in_process_envs(n_envs):
     fn = functools.partial(train_llc.make_env, str(SPEC.path), SHORT)
     batch = functools.partial(train_llc.make_batch, str(SPEC.path), SHORT)
     results = []
-    for workers, batch_fn in ((0, None), (2, None), (0, batch), (2, batch)):
-        venv = BatchedSubprocVecEnv(fn, n_envs, workers, batch_fn)
+    for workers, batch_fn, two_part in (
+        (0, None, True),
+        (2, None, True),
+        (0, batch, False),
+        (2, batch, True),
+        (2, batch, False),
+    ):
+        venv = BatchedSubprocVecEnv(fn, n_envs, workers, batch_fn, two_part)
         venv.seed(7)
         obs, rewards = [venv.reset()["actor"]], []
         dones = 0
@@ -135,14 +141,15 @@ def test_batched_vec_env_matches_in_process_envs(n_envs):
 
 
 def test_two_part_stepping_of_batch_envs_matches_full_steps():
-    """Double-buffered rollouts step each worker's two batch envs separately: same result."""
+    """Double-buffered rollouts step each worker's two batch envs separately: the same as full
+    steps of one batch env per worker."""
     from pake.rl.vec_env import BatchedSubprocVecEnv
 
     fn = functools.partial(train_llc.make_env, str(SPEC.path), SHORT)
     batch = functools.partial(train_llc.make_batch, str(SPEC.path), SHORT)
     runs = []
     for parts in (False, True):
-        venv = BatchedSubprocVecEnv(fn, 6, 2, batch)
+        venv = BatchedSubprocVecEnv(fn, 6, 2, batch, two_part=parts)
         venv.seed(3)
         obs = [venv.reset()["critic"]]
         for k in range(35):

@@ -1,6 +1,7 @@
 """``pake bench hlc``: the whole-system env (HLC → KNF → LLC) stepped one env at a time vs a
-worker's group in lockstep (:meth:`SystemEnv.step_many`: one batched KNF decode and one batched
-frozen-LLC inference per LLC step), in one process, as HLC training steps it."""
+batch of envs in one env object (:meth:`SystemEnv.step_batch`: one batched KNF decode, one
+batched frozen-LLC inference and the LLC's MDP terms once per LLC step), in one process, as a
+vector-env worker steps one half of its envs in HLC training."""
 
 from __future__ import annotations
 
@@ -43,25 +44,33 @@ def bench_hlc(knf_ref: str | None, llc_ref: str | None, artifacts_dir: str, n_en
     else:
         llc = _untrained_llc(spec)
     envs = [SystemEnv(spec, HLCEnvConfig(), knf, llc_policy=llc, learner="hlc") for _ in range(n_envs)]
+    batch = SystemEnv(spec, HLCEnvConfig(), knf, llc_policy=llc, learner="hlc", num_envs=n_envs)
     for i, e in enumerate(envs):
         e.reset(seed=i)
+        batch.reset_env(i, seed=i)
     rng = np.random.default_rng(0)
     actions = rng.normal(0.0, 1.0, (64, n_envs, knf.latent_dim))
 
-    def run(step_group) -> float:
+    def run(step_all, reset) -> float:
         """HLC steps per second (all envs counted) over ``seconds``."""
         n, t0 = 0, time.perf_counter()
         while (dt := time.perf_counter() - t0) < seconds or n == 0:
-            results = step_group(list(actions[n % len(actions)]))
-            for e, (_, _, terminated, truncated, _) in zip(envs, results):
-                if terminated or truncated:
-                    e.reset()
+            done = step_all(actions[n % len(actions)])
+            for j in np.flatnonzero(done):
+                reset(j)
             n += 1
         return n * n_envs / dt
 
-    single = run(lambda acts: [e.step(a) for e, a in zip(envs, acts)])
-    batched = run(lambda acts: SystemEnv.step_many(envs, acts))
-    for e in envs:
+    def step_singles(acts) -> np.ndarray:
+        return np.array([r[2] or r[3] for r in (e.step(a) for e, a in zip(envs, acts))])
+
+    def step_batch(acts) -> np.ndarray:
+        _, _, terminated, truncated, _ = batch.step_batch(acts)
+        return terminated | truncated
+
+    single = run(step_singles, lambda j: envs[j].reset())
+    batched = run(step_batch, lambda j: batch.reset_env(j))
+    for e in [*envs, batch]:
         e.close()
     decimation = HLCEnvConfig().decimation
     metrics = {

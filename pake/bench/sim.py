@@ -3,9 +3,9 @@
 raw   — SimWorld.step only (5 × stepSimulation + explicit PD) for the standing robot; also in
         ``workers`` processes at once, which shows how far this machine's cores scale;
 env   — the full LLC env step (physics + sensing + observations + rewards), one process, as a
-        training worker runs it: one LLCEnv holding one half of a worker's share of the envs
-        (``env_batch`` = n_envs / workers / 2: a worker steps its envs as two such batches, see
-        pake.rl.vec_env), its MDP terms computed once per step for all of them; and
+        vector-env worker runs it: one LLCEnv holding a worker's share of the envs
+        (``env_batch`` = n_envs / workers), its MDP terms computed once per step for all of them
+        (with double-buffered rollouts a worker holds two batches of half that); and
         ``env_single_*``: one env alone (num_envs = 1: eval-llc, render, the system env);
 vec   — BatchedSubprocVecEnv over ``workers`` processes (batch envs), random actions;
 ppo   — PPO training end to end (rollouts + updates) with the local-profile settings, with
@@ -112,7 +112,7 @@ def _env_rate(env, rng: np.random.Generator, seconds: float) -> float:
 def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) -> dict:
     from pake.bench.report import result
     from pake.llc.env import LLCEnv, LLCEnvConfig
-    from pake.rl.vec_env import BatchedSubprocVecEnv, part0_size
+    from pake.rl.vec_env import BatchedSubprocVecEnv
     from stages.train_llc import LLCTrainConfig, make_batch, make_env
 
     spec = load_spec()
@@ -121,7 +121,7 @@ def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) ->
     raw_parallel = _parallel(_raw_rate, seconds, workers)
 
     rng = np.random.default_rng(0)
-    env_batch = part0_size(max(n_envs // max(workers, 1), 1))
+    env_batch = max(n_envs // max(workers, 1), 1)
     env_rate = _env_rate(LLCEnv(spec, LLCEnvConfig(), num_envs=env_batch), rng, seconds)
     env_single_rate = _env_rate(LLCEnv(spec, LLCEnvConfig()), rng, seconds)
 
@@ -130,6 +130,7 @@ def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) ->
         n_envs,
         workers,
         functools.partial(make_batch, spec.path, LLCEnvConfig()),
+        two_part=False,
     )
     vec.seed(0)
     vec.reset()

@@ -29,7 +29,7 @@ class MethodInputs:
 class Method:
     name: str
     description: str
-    build: Callable[[MethodInputs], SystemEnv]
+    build: Callable[..., SystemEnv]  # (inputs, num_envs=1) -> a system env of num_envs envs
 
 
 def _knf(inp: MethodInputs):
@@ -38,14 +38,14 @@ def _knf(inp: MethodInputs):
     return Knf.load(inp.knf_ref, inp.artifacts_dir, inp.spec)
 
 
-def _pake(inp: MethodInputs) -> SystemEnv:
+def _pake(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
     llc, hlc = FrozenPolicy.load(inp.hlc_dir / "llc"), FrozenPolicy.load(inp.hlc_dir / "hlc")
-    return SystemEnv(inp.spec, inp.env, _knf(inp), llc_policy=llc, hlc_policy=hlc, learner=None)
+    return SystemEnv(inp.spec, inp.env, _knf(inp), llc_policy=llc, hlc_policy=hlc, learner=None, num_envs=num_envs)
 
 
-def _no_hlc(inp: MethodInputs) -> SystemEnv:
+def _no_hlc(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
     llc = FrozenPolicy.load(inp.hlc_dir / "llc")
-    return SystemEnv(inp.spec, inp.env, _knf(inp), llc_policy=llc, hlc_policy=None, learner=None)
+    return SystemEnv(inp.spec, inp.env, _knf(inp), llc_policy=llc, hlc_policy=None, learner=None, num_envs=num_envs)
 
 
 METHODS: dict[str, Method] = {

@@ -11,17 +11,22 @@ HLC rate: the HLC chooses z every ``decimation`` LLC steps (default 2: 50 Hz), w
 decodes (z, target) at the LLC's 100 Hz so the reference follows the moving target. The latent
 picks one of the redundant solutions, a slowly varying choice; at 50 Hz the HLC's episodes have
 half the decisions, which shortens its credit assignment.
+
+Like :class:`pake.llc.env.LLCEnv`, one env object holds ``num_envs`` systems (one batched LLC
+env inside): the KNF decodes, the frozen policies' inference and the LLC's MDP terms run once
+per step for all of them (:meth:`SystemEnv.step_batch`, :meth:`SystemEnv.reset_env`); with
+``num_envs = 1`` it is a plain gymnasium env.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Literal
 
 import gymnasium as gym
 import numpy as np
 import torch
+from gymnasium.utils import seeding
 
 from pake.eval.metrics import orientation_error, position_error
 from pake.hlc.bezier import WEIGHT_RANGE, RationalBezier, sample_trajectory
@@ -61,29 +66,50 @@ class SystemEnv(gym.Env):
         llc_policy=None,
         hlc_policy=None,
         learner: Literal["hlc", "llc"] | None = "hlc",
+        num_envs: int = 1,
     ):
         if learner != "llc" and llc_policy is None:
             raise ValueError("a frozen LLC policy is needed unless the LLC is the learner")
-        self.cfg, self.knf, self.learner = cfg, knf, learner
+        if cfg.decimation < 1:
+            raise ValueError(f"decimation={cfg.decimation}: expected at least 1")
+        self.cfg, self.knf, self.learner, self.num_envs = cfg, knf, learner, num_envs
         self.llc_policy, self.hlc_policy = llc_policy, hlc_policy
         self.render_mode = None
-        self.llc = LLCEnv(spec, cfg.llc)
+        self.llc = LLCEnv(spec, cfg.llc, num_envs=num_envs)
         self.llc.set_curriculum(1.0)  # curriculum factors at their maximum (Sec. III-D.2)
         self.robot = spec
         self.observation_space = self.llc.observation_space
         dim = knf.latent_dim if learner == "hlc" else self.llc.action_space.shape[0]
         clip = cfg.action_clip if learner == "hlc" else cfg.llc.action_clip
         self.action_space = gym.spaces.Box(-clip, clip, (dim,), np.float32)
-        if cfg.decimation < 1:
-            raise ValueError(f"decimation={cfg.decimation}: expected at least 1")
-        self.traj: RationalBezier | None = None
-        self.ref_applied: np.ndarray | None = None
-        self.ref_pending = np.zeros(spec.ref_dim)
-        self.z = np.zeros(knf.latent_dim)
+        n = num_envs
+        self.rngs: list[np.random.Generator | None] = [None] * n
+        self.trajs: list[RationalBezier | None] = [None] * n
+        self.ref_pending = np.zeros((n, spec.ref_dim))  # decoded for the coming LLC step
+        self.ref_applied = np.zeros((n, spec.ref_dim))  # acting in the last LLC step
+        self.has_applied = np.zeros(n, dtype=bool)  # no smoothness penalty on an episode's first step
+        self.z = np.zeros((n, knf.latent_dim))
+        self.err_sum = np.zeros((n, 2))  # EE position, orientation errors after settling
+        self.err_n = np.zeros(n, dtype=np.int64)
+
+    # ---- one env (gymnasium API, num_envs = 1) ----------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self.llc._single("reset")
+        super().reset(seed=seed)
+        self.rngs[0] = self.np_random
+        return self.reset_env(0, options=options)
+
+    def step(self, action: np.ndarray | None):
+        """learner "hlc": one HLC step (``decimation`` LLC steps, the frozen LLC acting);
+        learner "llc" or None (evaluation): one LLC step, the frozen HLC (if any) re-choosing z
+        every ``decimation`` steps."""
+        self.llc._single("step")
+        obs, r, terminated, truncated, infos = self.step_batch(None if action is None else np.asarray(action)[None])
+        return {k: v[0] for k, v in obs.items()}, float(r[0]), bool(terminated[0]), bool(truncated[0]), infos[0]
 
     # ---- the loop ---------------------------------------------------------------------
     def latent(self, hlc_action: np.ndarray | None) -> np.ndarray:
-        """z = λ·tanh(a) (Eq. 1); no HLC → z = 0."""
+        """z = λ·tanh(a) (Eq. 1, of one action or a batch); no HLC → z = 0."""
         if hlc_action is None:
             return np.zeros(self.knf.latent_dim)
         a = np.clip(hlc_action, -self.cfg.action_clip, self.cfg.action_clip)
@@ -92,54 +118,52 @@ class SystemEnv(gym.Env):
     def decode(self, z: np.ndarray, pose: np.ndarray) -> np.ndarray:
         return _decode_many(self.knf, z[None], pose[None])[0]
 
-    def target_pose(self) -> np.ndarray:
-        return self.traj.pose(self.llc.t * self.cfg.llc.world.control_dt)
+    def target_pose(self, j: int = 0) -> np.ndarray:
+        return self.trajs[j].pose(self.llc.steps[j] * self.cfg.llc.world.control_dt)
 
-    @staticmethod
-    def _prepare_many(envs: list[SystemEnv]) -> None:
-        """Decode each env's reference for its coming LLC step (current EE target, one batched
-        KNF call) and hand it to the LLC, so the next observation already shows it — what a
-        frozen LLC and a learning one see."""
-        if not envs:
+    def _prepare(self, rows: np.ndarray) -> None:
+        """Decode these envs' references for their coming LLC step (current EE target, one
+        batched KNF call) and hand them to the LLC, so the next observation already shows them —
+        what a frozen LLC and a learning one see."""
+        if len(rows) == 0:
             return
-        poses = np.stack([e.target_pose() for e in envs])
-        refs = _decode_many(envs[0].knf, np.stack([e.z for e in envs]), poses)
-        for e, ref, pose in zip(envs, refs, poses):
-            e.ref_pending = ref
-            e.llc.set_reference(ref, pose)
+        poses = np.stack([self.target_pose(j) for j in rows])
+        self.ref_pending[rows] = _decode_many(self.knf, self.z[rows], poses)
+        self.llc.set_reference(self.ref_pending[rows], poses, rows)
 
-    def _llc_step(self, llc_action: np.ndarray):
-        """One LLC step on the prepared reference; the smoothness penalty joins r_neg per step."""
-        d = 0.0 if self.ref_applied is None else float(np.sum(np.square(self.ref_pending - self.ref_applied)))
-        self.ref_applied = self.ref_pending
-        obs, r, terminated, truncated, info = self.llc.step(llc_action)
+    def _llc_step(self, llc_actions: np.ndarray):
+        """One LLC step of every env on its prepared reference; the smoothness penalty joins
+        r_neg per step."""
+        d = np.where(self.has_applied, np.sum(np.square(self.ref_pending - self.ref_applied), axis=-1), 0.0)
+        self.ref_applied[:] = self.ref_pending
+        self.has_applied[:] = True
+        obs, r, terminated, truncated, infos = self.llc.step_batch(llc_actions)
         self._record_errors()
-        return obs, r * math.exp(-NEG_GAIN * self.cfg.smoothness * d), terminated, truncated, info
+        return obs, r * np.exp(-NEG_GAIN * self.cfg.smoothness * d), terminated, truncated, infos
 
-    def _hlc_latent(self, obs: dict) -> np.ndarray:
-        return self.latent(self.hlc_policy(obs) if self.hlc_policy is not None else None)
-
-    @staticmethod
-    def _choose_latents(envs: list[SystemEnv]) -> None:
+    def _choose_latents(self, rows: np.ndarray) -> None:
         """The frozen HLC re-chooses z for these envs (one batched inference); none: z = 0."""
-        if not envs:
+        if len(rows) == 0:
             return
-        hlc = envs[0].hlc_policy
-        actions = _act_many(hlc, [e.llc.observation() for e in envs]) if hlc is not None else [None] * len(envs)
-        for e, a in zip(envs, actions):
-            e.z = e.latent(a)
+        if self.hlc_policy is None:
+            self.z[rows] = 0.0
+            return
+        obs = self.llc._observation()
+        self.z[rows] = self.latent(self.hlc_policy({k: v[rows] for k, v in obs.items()}))
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        rng = self.np_random
+    def reset_env(self, j: int, seed: int | None = None, options: dict | None = None):
+        """A new episode in env ``j`` (options: ``trajectory``, a :class:`RationalBezier`, and
+        ``velocity``, the base velocity command); returns env ``j``'s observation and info."""
+        if seed is not None or self.rngs[j] is None:
+            self.rngs[j] = seeding.np_random(seed)[0]
+        rng = self.rngs[j]
         options = options or {}
-        duration = self.cfg.llc.episode_s
-        self.traj = options.get("trajectory") or sample_trajectory(
-            self.knf.chain, self.robot, rng, duration, self.cfg.bezier_weights
+        self.trajs[j] = traj = options.get("trajectory") or sample_trajectory(
+            self.knf.chain, self.robot, rng, self.cfg.llc.episode_s, self.cfg.bezier_weights
         )
         vel = options.get("velocity")
         vel = sample_velocity(rng, self.cfg.llc) if vel is None else np.asarray(vel, dtype=float)
-        pose0 = self.traj.pose(0.0)
+        pose0 = traj.pose(0.0)
         ref0 = self.decode(np.zeros(self.knf.latent_dim), pose0)
         standing = bool(np.linalg.norm(vel) < self.cfg.llc.commands.standing_speed)
         cmd = Commands(
@@ -150,74 +174,78 @@ class SystemEnv(gym.Env):
             ee_rot=quat_wxyz_to_matrix(pose0[3:]),
             standing=standing,
         )
-        _, info = self.llc.reset(seed=int(rng.integers(2**31)), options={"commands": cmd})
-        self.ref_applied = None
-        self.errors: dict[str, list[float]] = {"pos": [], "ori": []}
-        self.z = np.zeros(self.knf.latent_dim) if self.learner == "hlc" else self._hlc_latent(self.llc.observation())
-        SystemEnv._prepare_many([self])
-        return self.llc.observation(), info
-
-    def step(self, action: np.ndarray | None):
-        """learner "hlc": one HLC step (``decimation`` LLC steps, the frozen LLC acting);
-        learner "llc" or None (evaluation): one LLC step, the frozen HLC (if any) re-choosing z
-        every ``decimation`` steps."""
-        return SystemEnv.step_many([self], [action])[0]
-
-    @staticmethod
-    def step_many(envs: list[SystemEnv], actions: list) -> list[tuple]:
-        """:meth:`step` for several envs in lockstep: the KNF decodes and the frozen policies'
-        inference run as one batch over the envs (≈ 4x faster for a worker's group than one by
-        one). The envs must share their KNF and frozen policies (built by the same factory)."""
-        n, first = len(envs), envs[0]
-        out: list = [None] * n
-        totals = np.zeros(n)
-        if first.learner == "hlc":
-            for e, a in zip(envs, actions):
-                e.z = e.latent(a)
-            live = list(range(n))
-            for _ in range(first.cfg.decimation):
-                if not live:
-                    break
-                SystemEnv._prepare_many([envs[i] for i in live])
-                llc_actions = _act_many(first.llc_policy, [envs[i].llc.observation() for i in live])
-                for i, a in zip(live, llc_actions):
-                    out[i] = envs[i]._llc_step(a)
-                    totals[i] += out[i][1]
-                live = [i for i in live if not (out[i][2] or out[i][3])]
+        _, info = self.llc.reset_env(j, seed=int(rng.integers(2**31)), options={"commands": cmd})
+        self.has_applied[j] = False
+        self.err_sum[j], self.err_n[j] = 0.0, 0
+        rows = np.array([j])
+        if self.learner == "hlc":
+            self.z[j] = 0.0
         else:
-            if first.learner == "llc":
-                llc_actions = actions
-            else:
-                llc_actions = _act_many(first.llc_policy, [e.llc.observation() for e in envs])
-            out = [e._llc_step(a) for e, a in zip(envs, llc_actions)]
-            totals[:] = [o[1] for o in out]
-            live = [e for e, o in zip(envs, out) if not (o[2] or o[3])]
-            SystemEnv._choose_latents([e for e in live if e.llc.t % e.cfg.decimation == 0])
-            SystemEnv._prepare_many(live)
-        results = []
-        for e, (_, _, terminated, truncated, info), total in zip(envs, out, totals):
-            if terminated or truncated:
-                info["hlc_episode"] = e.episode_summary(info["llc_episode"])
-            results.append((e.llc.observation(), float(total), terminated, truncated, info))
-        return results
+            self._choose_latents(rows)
+        self._prepare(rows)
+        return {k: v[j] for k, v in self.llc._observation().items()}, info
+
+    def step_batch(self, actions: np.ndarray | None):
+        """:meth:`step` for every env at once: batched observations, rewards, terminated,
+        truncated and one info dict per env (``hlc_episode`` when its episode ends; envs are not
+        reset here). In an HLC step, an env whose episode ends at an earlier LLC step returns
+        that step's results; it is stepped on with the others (results dropped) until the
+        caller resets it."""
+        n = self.num_envs
+        if self.learner == "hlc":
+            self.z[:] = self.latent(actions)
+            ended = np.zeros(n, dtype=bool)
+            totals = np.zeros(n)
+            for k in range(self.cfg.decimation):
+                self._prepare(np.arange(n))
+                obs, r, term, trunc, step_infos = self._llc_step(self.llc_policy(self.llc._observation()))
+                if k == 0:
+                    out, terminated, truncated, infos = obs, term, trunc, step_infos
+                else:  # envs still running show this step; those that ended keep their last one
+                    live = ~ended
+                    for key in obs:
+                        out[key][live] = obs[key][live]
+                    terminated[live], truncated[live] = term[live], trunc[live]
+                    infos = [s if lv else i for s, i, lv in zip(step_infos, infos, live)]
+                totals[~ended] += r[~ended]
+                self._summarize(np.flatnonzero(~ended & (term | trunc)), infos)
+                ended |= term | trunc
+                if ended.all():
+                    break
+            return out, totals, terminated, truncated, infos
+        llc_actions = actions if self.learner == "llc" else self.llc_policy(self.llc._observation())
+        out, totals, terminated, truncated, infos = self._llc_step(llc_actions)
+        ended = terminated | truncated
+        self._summarize(np.flatnonzero(ended), infos)
+        running = np.flatnonzero(~ended)
+        self._choose_latents(running[self.llc.steps[running] % self.cfg.decimation == 0])
+        self._prepare(running)
+        if len(running):  # the new reference shows in the observation
+            now = self.llc._observation()
+            for key in out:
+                out[key][running] = now[key][running]
+        return out, totals, terminated, truncated, infos
+
+    def _summarize(self, rows: np.ndarray, infos: list[dict]) -> None:
+        for j in rows:
+            infos[j]["hlc_episode"] = self.episode_summary(j, infos[j]["llc_episode"])
 
     # ---- metrics ----------------------------------------------------------------------
     def _record_errors(self) -> None:
-        c = self.llc.ctx
-        self.errors["pos"].append(float(position_error(c.ee_pos_h, c.cmd.ee_pos)))
-        self.errors["ori"].append(float(orientation_error(c.ee_rot_h, c.cmd.ee_rot)))
+        """EE position and orientation errors of every env, summed after the settling time."""
+        c = self.llc.context
+        settled = self.llc.steps > self.llc.settle_steps
+        if settled.any():
+            errs = np.stack(
+                (position_error(c.ee_pos_h, c.cmd.ee_pos), orientation_error(c.ee_rot_h, c.cmd.ee_rot)), axis=-1
+            )
+            self.err_sum += np.where(settled[:, None], errs, 0.0)
+            self.err_n += settled
 
-    def episode_summary(self, llc_episode: dict) -> dict:
-        settle = self.llc.settle_steps
-        pos, ori = np.array(self.errors["pos"][settle:]), np.array(self.errors["ori"][settle:])
-        return {
-            **llc_episode,
-            "errors": {
-                "ee_pos": float(pos.mean()) if len(pos) else float("nan"),
-                "ee_ori": float(ori.mean()) if len(ori) else float("nan"),
-                **llc_episode["errors"],
-            },
-        }
+    def episode_summary(self, j: int, llc_episode: dict) -> dict:
+        n = self.err_n[j]
+        pos, ori = (self.err_sum[j] / n).tolist() if n else (float("nan"), float("nan"))
+        return {**llc_episode, "errors": {"ee_pos": pos, "ee_ori": ori, **llc_episode["errors"]}}
 
     def set_curriculum(self, factor: float) -> None:
         """HLC training keeps the LLC's curriculum at 1 (Sec. III-D.2); accepted for the trainer."""
@@ -231,9 +259,3 @@ def _decode_many(knf, z: np.ndarray, poses: np.ndarray) -> np.ndarray:
     with torch.no_grad():
         q = knf.decode(torch.as_tensor(z, dtype=torch.float32), torch.as_tensor(poses, dtype=torch.float32))
     return q.double().numpy()
-
-
-def _act_many(policy, observations: list[dict]) -> np.ndarray:
-    """One batched inference of a frozen policy over several envs' observations."""
-    batch = {k: np.stack([o[k] for o in observations]) for k in observations[0]}
-    return policy(batch)

@@ -143,17 +143,20 @@ class LLCEnv(gym.Env):
         """Env 0's world (rendering, GUI)."""
         return self.worlds[0]
 
-    def set_reference(self, reference: np.ndarray, ee_pose: np.ndarray | None = None, j: int = 0) -> None:
-        """Replace env ``j``'s partial reference (torso command + arm targets) mid-episode, and
-        its EE target (x, y, z, qw, qx, qy, qz in H) — how the HLC drives the LLC (Sec. III-D).
-        The newest observation is refreshed so the LLC acts on the new reference."""
-        self.cmd.base[j] = reference[:3]
-        self.cmd.arm[j] = reference[3:]
+    def set_reference(self, reference: np.ndarray, ee_pose: np.ndarray | None = None, j: int | np.ndarray = 0) -> None:
+        """Replace the partial reference (torso command + arm targets) of env ``j`` (or of the
+        envs in the index array ``j``, one row of ``reference`` each) mid-episode, and the EE
+        target (x, y, z, qw, qx, qy, qz in H) — how the HLC drives the LLC (Sec. III-D). The
+        newest observation is refreshed so the LLC acts on the new reference."""
+        reference = np.asarray(reference, dtype=np.float64)
+        self.cmd.base[j] = reference[..., :3]
+        self.cmd.arm[j] = reference[..., 3:]
         self.q_target[j, self.n_legs :] = self.cmd.arm[j]
         self.q_nominal[j, self.n_legs :] = self.cmd.arm[j]
         if ee_pose is not None:
-            self.cmd.ee_pos[j] = ee_pose[:3]
-            self.cmd.ee_rot[j] = quat_wxyz_to_matrix(np.asarray(ee_pose[3:], dtype=np.float64))
+            ee_pose = np.asarray(ee_pose, dtype=np.float64)
+            self.cmd.ee_pos[j] = ee_pose[..., :3]
+            self.cmd.ee_rot[j] = quat_wxyz_to_matrix(ee_pose[..., 3:])
         self.obs.refresh_command(self.context)
 
     def _single(self, what: str) -> None:

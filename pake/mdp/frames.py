@@ -11,14 +11,18 @@ import numpy as np
 
 
 def quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
-    x, y, z, w = q
-    return np.array(
+    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4) in x, y, z, w order."""
+    q = np.asarray(q)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    r = np.stack(
         [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        axis=-1,
+    )  # fmt: skip
+    return r.reshape(*q.shape[:-1], 3, 3)
 
 
 def yaw_of(r: np.ndarray) -> np.ndarray:
@@ -57,8 +61,8 @@ def rot_rp(roll: float, pitch: float) -> np.ndarray:
 
 
 def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return quat_xyzw_to_matrix(np.array([x, y, z, w]))
+    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4) in w, x, y, z order."""
+    return quat_xyzw_to_matrix(np.roll(np.asarray(q), -1, axis=-1))
 
 
 def rotation_angle(r1: np.ndarray, r2: np.ndarray) -> float:

@@ -21,12 +21,13 @@ def make_vec_env(
     batch_fn: Callable[[list[int]], gym.Env] | None = None,
 ):
     """The batched vector env under a VecNormalize (fresh, or with saved statistics); with
-    ``batch_fn`` each worker steps its envs as batch envs (see :mod:`pake.rl.vec_env`)."""
+    ``batch_fn`` each worker steps its envs as batch envs (see :mod:`pake.rl.vec_env`), two of
+    them when ``ppo.overlap`` double-buffers the rollouts."""
     from stable_baselines3.common.vec_env import VecNormalize
 
     from pake.rl.vec_env import BatchedSubprocVecEnv
 
-    venv = BatchedSubprocVecEnv(env_fn, ppo.n_envs, ppo.n_workers, batch_fn)
+    venv = BatchedSubprocVecEnv(env_fn, ppo.n_envs, ppo.n_workers, batch_fn, two_part=ppo.overlap)
     venv.seed(seed)
     if norm_path is not None:
         norm = VecNormalize.load(str(norm_path), venv)

@@ -5,9 +5,10 @@ Why not SB3's SubprocVecEnv: it has one process per env and pickles every observ
 single-env workers ≈ 1.5 k steps/s). Here a worker steps its whole group per message, and
 actions, observations, rewards and dones live in shared memory; only (rare) info dicts are pickled.
 
-With a ``batch_fn`` a worker holds its envs as two batch envs (one per half, see two-part
-stepping), each stepping all of its envs in one call (:class:`pake.llc.env.LLCEnv` with
-``num_envs`` > 1: the MDP terms run once on arrays instead of once per env).
+With a ``batch_fn`` a worker holds its envs as one batch env — or two, one per half, when it
+is built for two-part stepping — each stepping all of its envs in one call
+(:class:`pake.llc.env.LLCEnv` with ``num_envs`` > 1: the MDP terms run once on arrays instead of
+once per env; the system env batches its KNF decodes and frozen-policy inference too).
 """
 
 from __future__ import annotations
@@ -51,24 +52,17 @@ def part0_size(n: int) -> int:
 
 
 class _EnvList:
-    """Single envs behind the batch interface: each steps on its own, or all in lockstep through
-    the env class's ``step_many(envs, actions) -> [(obs, reward, terminated, truncated, info),
-    ...]`` (the system env batches its KNF decodes and frozen-policy inference that way)."""
+    """Single gymnasium envs behind the batch interface, each stepping on its own."""
 
     def __init__(self, envs: list[gym.Env]):
         self.envs, self.num_envs = envs, len(envs)
-        self.step_many = getattr(type(envs[0]), "step_many", None)
 
     def reset_env(self, j: int, seed=None, options=None):
         kw = {"options": options} if options else {}
         return self.envs[j].reset(seed=seed, **kw)
 
     def step_batch(self, actions: np.ndarray):
-        if self.step_many is not None:
-            results = self.step_many(self.envs, list(actions))
-        else:
-            results = [env.step(a) for env, a in zip(self.envs, actions)]
-        obs, rew, term, trunc, infos = zip(*results)
+        obs, rew, term, trunc, infos = zip(*[env.step(a) for env, a in zip(self.envs, actions)])
         keys = obs[0].keys()
         return (
             {k: np.stack([o[k] for o in obs]) for k in keys},
@@ -80,8 +74,8 @@ class _EnvList:
 
 
 class _Group:
-    """The envs of one worker, in two parts (the first and second half of its envs, for two-part
-    stepping), and the loop that serves the main process. Each part is one batch env
+    """The envs of one worker, in one part or in two (the first and second half of its envs, for
+    two-part stepping), and the loop that serves the main process. Each part is one batch env
     (``batch_fn``) or a list of single envs; the group keeps SB3's episode statistics
     (``info["episode"]``, what a Monitor would add) and resets envs whose episode ended.
 
@@ -89,17 +83,17 @@ class _Group:
     reach the batch once for each part that holds a requested env.
     """
 
-    def __init__(self, env_fn: EnvFn, indices: list[int], blocks: dict, batch_fn: BatchFn | None = None):
+    def __init__(
+        self, env_fn: EnvFn, indices: list[int], blocks: dict, batch_fn: BatchFn | None = None, two_part: bool = True
+    ):
         self.indices = indices
-        half = part0_size(len(indices))
-        slices = [indices[:half], indices[half:]]
+        half = part0_size(len(indices)) if two_part else len(indices)
+        slices = [indices[:half], indices[half:]] if two_part else [indices]
         self.part_indices = [list(ix) for ix in slices]  # a group of one env has an empty part 1
         if batch_fn is not None:
             self.parts = [batch_fn(ix) if ix else None for ix in self.part_indices]
         else:
             self.parts = [_EnvList([env_fn(i) for i in ix]) if ix else None for ix in self.part_indices]
-        # Full steps of single envs go through one list of them all (step_many then batches them all).
-        self.whole = None if batch_fn is not None else _EnvList([e for p in self.parts if p for e in p.envs])
         self.returns = np.zeros(len(indices))
         self.lengths = np.zeros(len(indices), dtype=np.int64)
         self.t0 = time.time()
@@ -156,8 +150,6 @@ class _Group:
         if part is not None:
             offset = sum(len(ix) for ix in self.part_indices[:part])
             return self._step_part(self.parts[part], self.part_indices[part], offset)
-        if self.whole is not None:
-            return self._step_part(self.whole, self.indices, 0)
         infos, offset = [], 0
         for p, ix in zip(self.parts, self.part_indices):
             infos += self._step_part(p, ix, offset)
@@ -218,13 +210,13 @@ class _Group:
             return
 
 
-def _worker(remote, parent_remote, env_fn: EnvFn, indices: list[int], blocks: dict, batch_fn: BatchFn | None) -> None:
+def _worker(remote, parent_remote, env_fn: EnvFn, indices: list[int], blocks: dict, batch_fn, two_part: bool) -> None:
     parent_remote.close()
     import torch
 
     torch.set_num_threads(1)
     try:
-        group = _Group(env_fn, indices, blocks, batch_fn)
+        group = _Group(env_fn, indices, blocks, batch_fn, two_part)
     except Exception:  # noqa: BLE001
         remote.send(("error", traceback.format_exc()))
         return
@@ -235,9 +227,12 @@ def _worker(remote, parent_remote, env_fn: EnvFn, indices: list[int], blocks: di
 class BatchedSubprocVecEnv(VecEnv):
     """``n_envs`` envs over ``n_workers`` processes (0 workers: everything in this process).
     ``env_fn(i)`` builds one env (also for the spaces); ``batch_fn``, if given, builds a worker's
-    envs as batch envs instead."""
+    envs as batch envs instead: one per worker, or two with ``two_part`` (two-part stepping)."""
 
-    def __init__(self, env_fn: EnvFn, n_envs: int, n_workers: int, batch_fn: BatchFn | None = None):
+    def __init__(
+        self, env_fn: EnvFn, n_envs: int, n_workers: int, batch_fn: BatchFn | None = None, two_part: bool = True
+    ):
+        self.two_part = two_part
         probe = env_fn(-1)  # spaces only
         obs_space, act_space = probe.observation_space, probe.action_space
         probe.close()
@@ -255,14 +250,14 @@ class BatchedSubprocVecEnv(VecEnv):
         self.remotes, self.procs = [], []
         self.closed = False
         if n_workers == 0:
-            self.local = _Group(env_fn, groups[0], self.blocks, batch_fn)
+            self.local = _Group(env_fn, groups[0], self.blocks, batch_fn, two_part)
         else:
             ctx = mp.get_context("fork" if sys.platform == "linux" else "spawn")
             for g in groups:
                 remote, work_remote = ctx.Pipe()
                 proc = ctx.Process(
                     target=_worker,
-                    args=(work_remote, remote, env_fn, [int(i) for i in g], self.blocks, batch_fn),
+                    args=(work_remote, remote, env_fn, [int(i) for i in g], self.blocks, batch_fn, two_part),
                     daemon=True,
                 )
                 proc.start()
@@ -333,6 +328,8 @@ class BatchedSubprocVecEnv(VecEnv):
         actions while the other part steps."""
         if self.local is not None:
             raise RuntimeError("two-part stepping needs worker processes (n_workers ≥ 1)")
+        if not self.two_part:
+            raise RuntimeError("this vector env was built for full steps only (two_part=False)")
         self.buffers["actions"][self.part_indices[part]] = actions
         for r in self.remotes:
             r.send(("step_part", part))
