@@ -32,43 +32,68 @@ ERRORS = ("vel_xy", "yaw_rate", "height", "roll", "pitch")
 UNITS = {"vel_xy": "m/s", "yaw_rate": "rad/s", "height": "m", "roll": "rad", "pitch": "rad"}
 
 
+LOCKSTEP = 16  # episodes a worker runs at once in one batched env (one policy inference per step)
+
+
 def _run_episodes(job: tuple) -> list[dict]:
+    """One worker's episodes, ``LOCKSTEP`` at a time in one batched LLC env. Each episode is
+    seeded on its own, so the grouping changes no commands; once the queue is empty, slots
+    without an episode step on idle (their results unused)."""
     llc_dir, robot, env_cfg, items, trace_index = job
     import torch
 
     torch.set_num_threads(1)
     policy = FrozenPolicy.load(llc_dir)
-    env = LLCEnv(load_spec(robot), env_cfg)
+    env = LLCEnv(load_spec(robot), env_cfg, num_envs=min(LOCKSTEP, len(items)))
     env.set_curriculum(1.0)
-    records = []
-    for index, seed, cmd in items:
-        obs, _ = env.reset(seed=seed, options={"commands": cmd})
-        trace = [] if index == trace_index else None
-        while True:
-            obs, _, terminated, truncated, info = env.step(policy(obs))
+    dt = env_cfg.world.control_dt
+    queue, active, records = list(items), {}, []
+    obs = {k: np.zeros((env.num_envs, *space.shape), np.float32) for k, space in env.observation_space.items()}
+
+    def start(j: int) -> None:
+        index, seed, cmd = item = queue.pop(0)
+        first, _ = env.reset_env(j, seed=seed, options={"commands": cmd})
+        for k in obs:
+            obs[k][j] = first[k]
+        active[j] = (item, [] if index == trace_index else None)
+
+    for j in range(env.num_envs):
+        start(j)
+    while active:
+        step_obs, _, terminated, truncated, infos = env.step_batch(policy(obs))
+        for k in obs:
+            obs[k][:] = step_obs[k]
+        c = env.context
+        for j, (_, trace) in active.items():
             if trace is not None:
-                c = env.ctx
                 trace.append(
-                    [env.t * env.cfg.world.control_dt, *c.lin_vel_h[:2], c.ang_vel_h[2], c.height, c.roll, c.pitch]
+                    [env.steps[j] * dt, *c.lin_vel_h[j, :2], c.ang_vel_h[j, 2], c.height[j], c.roll[j], c.pitch[j]]
                 )
-            if terminated or truncated:
-                break
-        ep = info["llc_episode"]
-        rec = {
-            "episode": index,
-            "seed": seed,
-            **dict(zip(("vx", "vy", "wz"), cmd.vel.tolist())),
-            **dict(zip(("h", "roll_cmd", "pitch_cmd"), cmd.base.tolist())),
-            **{f"err_{k}": ep["errors"][k] for k in ERRORS},
-            "fell": ep["fell"],
-            "length": ep["length"],
-            "power": ep["power"],
-        }
-        if trace is not None:
-            rec["trace"] = trace
-        records.append(rec)
+        for j in np.flatnonzero(terminated | truncated):
+            if j not in active:
+                continue
+            (index, seed, cmd), trace = active.pop(j)
+            records.append(_record(index, seed, cmd, infos[j]["llc_episode"], trace))
+            if queue:
+                start(j)
     env.close()
     return records
+
+
+def _record(index: int, seed: int, cmd: Commands, ep: dict, trace: list | None) -> dict:
+    rec = {
+        "episode": index,
+        "seed": seed,
+        **dict(zip(("vx", "vy", "wz"), cmd.vel.tolist())),
+        **dict(zip(("h", "roll_cmd", "pitch_cmd"), cmd.base.tolist())),
+        **{f"err_{k}": ep["errors"][k] for k in ERRORS},
+        "fell": ep["fell"],
+        "length": ep["length"],
+        "power": ep["power"],
+    }
+    if trace is not None:
+        rec["trace"] = [[float(v) for v in row] for row in trace]
+    return rec
 
 
 def _ranges_label(curriculum: float) -> str:
