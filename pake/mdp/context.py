@@ -101,11 +101,6 @@ def _t(r: np.ndarray) -> np.ndarray:
     return np.swapaxes(r, -1, -2)
 
 
-def _apply(r: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """r @ v for (..., 3, 3) rotations and (..., 3) vectors."""
-    return (r @ v[..., None])[..., 0]
-
-
 def build_context(
     state: RobotState,
     cmd: Commands,
@@ -120,12 +115,15 @@ def build_context(
     r_w = state.base_rot
     yaw = yaw_of(r_w)
     r_yaw = rot_z(yaw)
-    r_yaw_t, r_w_t = _t(r_yaw), _t(r_w)
+    r_yaw_t = _t(r_yaw)
     r_h = r_yaw_t @ r_w
     roll, pitch = roll_pitch_in_heading(r_h)
     torso = np.stack((state.base_pos[..., 2], roll, pitch), axis=-1)
     origin = state.base_pos.copy()
     origin[..., 2] = 0.0
+    # Rows v_iᵀ R = (Rᵀ v_i)ᵀ: each frame change is one matrix product for all of its vectors.
+    in_h = np.stack((state.base_lin_vel, state.base_ang_vel, state.ee_pos - origin), axis=-2) @ r_yaw
+    in_b = in_h[..., :2, :] @ r_h  # R_wᵀ v = R_hᵀ R_yawᵀ v
     return StepContext(
         state=state,
         cmd=cmd,
@@ -142,12 +140,12 @@ def build_context(
         height=torso[..., 0],
         roll=torso[..., 1],
         pitch=torso[..., 2],
-        lin_vel_h=_apply(r_yaw_t, state.base_lin_vel),
-        ang_vel_h=_apply(r_yaw_t, state.base_ang_vel),
-        ang_vel_b=_apply(r_w_t, state.base_ang_vel),
-        lin_vel_b=_apply(r_w_t, state.base_lin_vel),
+        lin_vel_h=in_h[..., 0, :],
+        ang_vel_h=in_h[..., 1, :],
+        ang_vel_b=in_b[..., 1, :],
+        lin_vel_b=in_b[..., 0, :],
         gravity_b=-r_w[..., 2, :],  # R_wᵀ (0, 0, −1)
-        ee_pos_h=_apply(r_yaw_t, state.ee_pos - origin),
+        ee_pos_h=in_h[..., 2, :],
         ee_rot_h=r_yaw_t @ state.ee_rot,
         foot_pos_h=(state.foot_pos - origin[..., None, :]) @ r_yaw,
         foot_vel_h=state.foot_vel @ r_yaw,

@@ -178,7 +178,8 @@ class Reward:
 
         self.names = [t[0] for t in self.terms]
         self._weights = np.array([t[3] for t in self.terms])
-        self._pos = np.array([t[2] == "pos" for t in self.terms])
+        pos = np.array([t[2] == "pos" for t in self.terms], dtype=float)
+        self._groups = np.stack((pos, 1.0 - pos))  # rows sum the task terms, the penalties
 
     def weighted(self, ctx: StepContext) -> tuple[np.ndarray, np.ndarray]:
         """(r, the weighted terms stacked in the order of :attr:`names`): shapes () and
@@ -187,7 +188,7 @@ class Reward:
         for i, (_, fn, _, _) in enumerate(self.terms):
             values[i] = fn(ctx)
         values *= self._weights.reshape(-1, *[1] * (values.ndim - 1))
-        r_pos, r_neg = values[self._pos].sum(0), values[~self._pos].sum(0)
+        r_pos, r_neg = self._groups @ values
         # r_pos ≥ 0 keeps the product monotone in the penalties (airtime can be negative).
         return np.maximum(r_pos, 0.0) * np.exp(NEG_GAIN * r_neg), values
 
