@@ -22,13 +22,13 @@ from pake.config import from_dict
 from pake.errors import PakeError
 from pake.eval.metrics import summarize as stats
 from pake.llc.commands_file import load_commands
-from pake.llc.env import LLCEnv, LLCEnvConfig
+from pake.llc.env import ERROR_NAMES, LLCEnv, LLCEnvConfig
 from pake.mdp.commands import Commands, CommandSampler
 from pake.mdp.curriculum import progress
 from pake.rl.frozen import FrozenPolicy
 from pake.robot import load_spec
 
-ERRORS = ("vel_xy", "yaw_rate", "height", "roll", "pitch")
+ERRORS = ERROR_NAMES
 UNITS = {"vel_xy": "m/s", "yaw_rate": "rad/s", "height": "m", "roll": "rad", "pitch": "rad"}
 
 

@@ -77,6 +77,8 @@ class LLCEnv(gym.Env):
     def __init__(self, spec: RobotSpec, cfg: LLCEnvConfig, render_mode: str | None = None, num_envs: int = 1):
         self.robot, self.cfg, self.render_mode, self.num_envs = spec, cfg, render_mode, num_envs
         n = num_envs
+        if cfg.world.gui and n > 1:
+            raise ValueError(f"world.gui: PyBullet opens one GUI window per process, not {n}")
         self.worlds = [SimWorld(spec, cfg.world, cfg.terminations.fall_contact_links) for _ in range(n)]
         self.sampler = CommandSampler(spec, cfg.commands)
         self.reward = Reward(cfg.rewards)
@@ -161,7 +163,9 @@ class LLCEnv(gym.Env):
 
     def _single(self, what: str) -> None:
         if self.num_envs != 1:
-            raise RuntimeError(f"LLCEnv.{what} is the one-env API; with num_envs={self.num_envs} use {what}_env/batch")
+            raise RuntimeError(
+                f"LLCEnv.{what} is the one-env API; with num_envs={self.num_envs} use reset_env(j) and step_batch(actions)"
+            )
 
     # ---- the batch --------------------------------------------------------------------
     def reset_env(self, j: int, seed: int | None = None, options: dict | None = None):
