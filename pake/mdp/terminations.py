@@ -24,12 +24,8 @@ class TerminationConfig:
     max_tilt: float = 1.0  # rad between the base z axis and the world z axis
 
 
-def tilt(ctx: StepContext) -> np.ndarray:
-    """Angle between the base z axis and the world z axis [rad]."""
-    return np.arccos(np.clip(ctx.r_base_w[..., 2, 2], -1.0, 1.0))
-
-
 def fallen(ctx: StepContext, cfg: TerminationConfig) -> np.ndarray:
-    """Per env: a fall contact, or the height or tilt out of bounds (tilt > max ⇔ cos tilt < cos max)."""
+    """Per env: a fall contact, or the height or the tilt (angle between the base z axis and the
+    world z axis) out of bounds; tilt > max ⇔ cos(tilt) < cos(max)."""
     upright = ctx.r_base_w[..., 2, 2]  # cos(tilt)
     return ctx.state.fall_contact | (ctx.height < cfg.min_height) | (upright < math.cos(cfg.max_tilt))
