@@ -58,7 +58,10 @@ def bench_sim(
     workers: Annotated[int, typer.Option(help="Worker processes of the vector env.")] = 2,
     ppo_iterations: Annotated[int, typer.Option(help="Timed PPO iterations (after one warm-up).")] = 2,
 ) -> None:
-    """Physics only vs full env step vs vector env vs end-to-end PPO, in one run."""
+    """Physics only vs full env step vs vector env vs end-to-end PPO, in one run.
+
+    The env step is timed on a worker's batch (n_envs / workers envs in one LLCEnv, as training
+    steps them) and on one env alone; throughputs count env steps per second."""
     from pake.bench.report import emit
     from pake.bench.sim import bench_sim as run_bench
 
