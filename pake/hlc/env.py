@@ -30,7 +30,7 @@ from gymnasium.utils import seeding
 
 from pake.eval.metrics import orientation_error, position_error
 from pake.hlc.bezier import WEIGHT_RANGE, RationalBezier, sample_trajectory
-from pake.llc.env import LLCEnv, LLCEnvConfig
+from pake.llc.env import LLCEnv, LLCEnvConfig, one_env_only
 from pake.mdp.commands import Commands, lerp_range
 from pake.mdp.frames import quat_wxyz_to_matrix
 from pake.mdp.rewards import NEG_GAIN
@@ -94,7 +94,7 @@ class SystemEnv(gym.Env):
 
     # ---- one env (gymnasium API, num_envs = 1) ----------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        self.llc._single("reset")
+        one_env_only(self, "reset")
         super().reset(seed=seed)
         self.rngs[0] = self.np_random
         return self.reset_env(0, options=options)
@@ -103,7 +103,7 @@ class SystemEnv(gym.Env):
         """learner "hlc": one HLC step (``decimation`` LLC steps, the frozen LLC acting);
         learner "llc" or None (evaluation): one LLC step, the frozen HLC (if any) re-choosing z
         every ``decimation`` steps."""
-        self.llc._single("step")
+        one_env_only(self, "step")
         obs, r, terminated, truncated, infos = self.step_batch(None if action is None else np.asarray(action)[None])
         return {k: v[0] for k, v in obs.items()}, float(r[0]), bool(terminated[0]), bool(truncated[0]), infos[0]
 
@@ -141,14 +141,14 @@ class SystemEnv(gym.Env):
         self._record_errors()
         return obs, r * np.exp(-NEG_GAIN * self.cfg.smoothness * d), terminated, truncated, infos
 
-    def _choose_latents(self, rows: np.ndarray) -> None:
-        """The frozen HLC re-chooses z for these envs (one batched inference); none: z = 0."""
+    def _choose_latents(self, rows: np.ndarray, obs: dict[str, np.ndarray]) -> None:
+        """The frozen HLC re-chooses z for these envs from the batch's observations ``obs`` (one
+        batched inference); none: z = 0."""
         if len(rows) == 0:
             return
         if self.hlc_policy is None:
             self.z[rows] = 0.0
             return
-        obs = self.llc._observation()
         self.z[rows] = self.latent(self.hlc_policy({k: v[rows] for k, v in obs.items()}))
 
     def reset_env(self, j: int, seed: int | None = None, options: dict | None = None):
@@ -181,9 +181,9 @@ class SystemEnv(gym.Env):
         if self.learner == "hlc":
             self.z[j] = 0.0
         else:
-            self._choose_latents(rows)
+            self._choose_latents(rows, self.llc.observation_batch())
         self._prepare(rows)
-        return {k: v[j] for k, v in self.llc._observation().items()}, info
+        return {k: v[j] for k, v in self.llc.observation_batch().items()}, info
 
     def step_batch(self, actions: np.ndarray | None):
         """:meth:`step` for every env at once: batched observations, rewards, terminated,
@@ -198,7 +198,7 @@ class SystemEnv(gym.Env):
             totals = np.zeros(n)
             for k in range(self.cfg.decimation):
                 self._prepare(np.arange(n))
-                obs, r, term, trunc, step_infos = self._llc_step(self.llc_policy(self.llc._observation()))
+                obs, r, term, trunc, step_infos = self._llc_step(self.llc_policy(self.llc.observation_batch()))
                 if k == 0:
                     out, terminated, truncated, infos = obs, term, trunc, step_infos
                 else:  # envs still running show this step; those that ended keep their last one
@@ -213,15 +213,15 @@ class SystemEnv(gym.Env):
                 if ended.all():
                     break
             return out, totals, terminated, truncated, infos
-        llc_actions = actions if self.learner == "llc" else self.llc_policy(self.llc._observation())
+        llc_actions = actions if self.learner == "llc" else self.llc_policy(self.llc.observation_batch())
         out, totals, terminated, truncated, infos = self._llc_step(llc_actions)
         ended = terminated | truncated
         self._summarize(np.flatnonzero(ended), infos)
         running = np.flatnonzero(~ended)
-        self._choose_latents(running[self.llc.steps[running] % self.cfg.decimation == 0])
+        self._choose_latents(running[self.llc.steps[running] % self.cfg.decimation == 0], out)
         self._prepare(running)
         if len(running):  # the new reference shows in the observation
-            now = self.llc._observation()
+            now = self.llc.observation_batch()
             for key in out:
                 out[key][running] = now[key][running]
         return out, totals, terminated, truncated, infos

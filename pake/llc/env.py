@@ -36,6 +36,15 @@ from pake.sim.world import RobotState, SimWorld, WorldConfig
 ERROR_NAMES = ("vel_xy", "yaw_rate", "height", "roll", "pitch")  # DESIGN.md §5
 
 
+def one_env_only(env, what: str) -> None:
+    """The gymnasium one-env API (``reset`` / ``step``) of a batch env needs num_envs = 1."""
+    if env.num_envs != 1:
+        raise RuntimeError(
+            f"{type(env).__name__}.{what} is the one-env API; with num_envs={env.num_envs} use "
+            "reset_env(j) and step_batch(actions)"
+        )
+
+
 @dataclass
 class LLCEnvConfig:
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -116,19 +125,19 @@ class LLCEnv(gym.Env):
 
     # ---- one env (gymnasium API, num_envs = 1) ----------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        self._single("reset")
+        one_env_only(self, "reset")
         super().reset(seed=seed)
         self.rngs[0] = self.np_random
         return self.reset_env(0, options=options)
 
     def step(self, action: np.ndarray):
-        self._single("step")
+        one_env_only(self, "step")
         obs, reward, terminated, truncated, infos = self.step_batch(np.asarray(action)[None])
         return {k: v[0] for k, v in obs.items()}, float(reward[0]), bool(terminated[0]), bool(truncated[0]), infos[0]
 
     def observation(self) -> dict[str, np.ndarray]:
         """Env 0's current observation (e.g. after :meth:`set_reference`)."""
-        return {k: v[0] for k, v in self._observation().items()}
+        return {k: v[0] for k, v in self.observation_batch().items()}
 
     @property
     def ctx(self) -> StepContext:
@@ -161,12 +170,6 @@ class LLCEnv(gym.Env):
             self.cmd.ee_rot[j] = quat_wxyz_to_matrix(ee_pose[..., 3:])
         self.obs.refresh_command(self.context)
 
-    def _single(self, what: str) -> None:
-        if self.num_envs != 1:
-            raise RuntimeError(
-                f"LLCEnv.{what} is the one-env API; with num_envs={self.num_envs} use reset_env(j) and step_batch(actions)"
-            )
-
     # ---- the batch --------------------------------------------------------------------
     def reset_env(self, j: int, seed: int | None = None, options: dict | None = None):
         """Start a new episode in env ``j`` (reseeding its generator if ``seed`` is given; options:
@@ -195,7 +198,7 @@ class LLCEnv(gym.Env):
         self.obs.reset(self.context, rng, self.noise_scale[j], j)
         self.steps[j] = 0
         self.episodes.reset(j)
-        return {k: v[j] for k, v in self._observation().items()}, {}
+        return {k: v[j] for k, v in self.observation_batch().items()}, {}
 
     def step_batch(self, actions: np.ndarray):
         """Step every env with ``actions`` (num_envs, 12): batched observations, rewards,
@@ -220,7 +223,7 @@ class LLCEnv(gym.Env):
         infos = [{} for _ in range(self.num_envs)]
         for j in np.flatnonzero(terminated | truncated):
             infos[j]["llc_episode"] = self._episode_summary(j, bool(terminated[j]))
-        return self._observation(), reward, terminated, truncated, infos
+        return self.observation_batch(), reward, terminated, truncated, infos
 
     # ---- internals --------------------------------------------------------------------
     def _context(self, qd_prev: np.ndarray) -> StepContext:
@@ -242,7 +245,8 @@ class LLCEnv(gym.Env):
         ff[self.n_legs :] = world.gravity_torques()[self.n_legs :]
         return ff
 
-    def _observation(self) -> dict[str, np.ndarray]:
+    def observation_batch(self) -> dict[str, np.ndarray]:
+        """Every env's current observation, (num_envs, …) arrays."""
         return {"actor": self.obs.actor(), "critic": self.obs.critic()}
 
     def tracking_errors(self) -> np.ndarray:

@@ -116,7 +116,7 @@ def action_smoothness(ctx: StepContext) -> np.ndarray:
     return ctx.lam * (0.5 * _sq(d2) + _sq(d1))
 
 
-TERMS: dict[str, tuple[Callable[[StepContext], float], str]] = {
+TERMS: dict[str, tuple[Callable[[StepContext], float | np.ndarray], str]] = {
     "velocity_tracking": (velocity_tracking, "pos"),
     "ee_pose_tracking": (ee_pose_tracking, "pos"),
     "airtime": (airtime, "pos"),
