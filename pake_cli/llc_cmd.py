@@ -120,7 +120,10 @@ def eval_llc(
     if as_json:
         print(json.dumps(res))
         return
-    table = Table(title=f"eval-llc {res['llc']}: {res['episodes']} episodes, fall rate {res['fall_rate']:.1%}")
+    table = Table(
+        title=f"eval-llc {res['llc']}: {res['episodes']} episodes, fall rate {res['fall_rate']:.1%}, "
+        f"arm touches the body in {res['arm_contact_rate']:.1%}"
+    )
     for col in ("error", "unit", "mean ± std", "median", "p90"):
         table.add_column(col)
     for k, s in res["errors"].items():

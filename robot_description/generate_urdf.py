@@ -1,10 +1,11 @@
 """Generate ``aliengo_z1.urdf``: Aliengo quadruped + Unitree Z1 arm + Unitree gripper.
 
-Every number below is taken from the robot facts (``reference/robot.md``):
-§1 Aliengo as shipped in ``pybullet_data`` (joints, inertials, collision primitives),
-§3 the current ``unitree_ros`` Z1 (joints, inertials, collision cylinders),
-§3.5 EE option 3 (``gripperMover`` = link06 + (0.100, 0, 0)) and §4 the official mount.
-Geometry is primitives only (no meshes); visuals reuse the collision primitives.
+Every number below is taken from Unitree's own description files (unitree_ros, BSD-3), named
+beside each table: ``aliengo_description`` (current release: trunk, legs, rotors, ratings),
+``z1_description`` (arm joints, inertials, collision cylinders) and ``aliengoZ1_description``
+(the mount and the gripper). The EE is ``gripperMover`` = link06 + (0.100, 0, 0), the gripper
+motor axis. Geometry is primitives only (no meshes); visuals reuse the collision primitives.
+docs/robot.md lists every quantity with its source and what PyBullet does with it.
 
 Run ``python robot_description/generate_urdf.py`` to rewrite the URDF beside this file.
 """
@@ -62,52 +63,77 @@ class Joint:
 
 
 # --------------------------------------------------------------------------------------------
-# §1 Aliengo (pybullet_data aliengo/aliengo.urdf)
+# Aliengo: Unitree's current description (unitree_ros ``aliengo_description``: ``const.xacro``,
+# ``leg.xacro``, ``robot.xacro``; BSD-3). The tables are written for the front-left leg, as
+# Unitree's are; ``leg_parts`` mirrors them per leg exactly as ``leg.xacro`` does.
 # --------------------------------------------------------------------------------------------
-TRUNK = Inertial(
-    9.041, (0.008465, 0.004045, -0.000763), (0.033260231, -0.000451628, 0.000487603, 0.16117211, 4.8356e-05, 0.17460442)
+TRUNK = Inertial(  # const.xacro trunk_*
+    11.644,
+    (0.008811, 0.003839, 0.000273),
+    (0.051944892, 0.001703617, 0.000235941, 0.24693924, 0.000119783, 0.270948307),
 )
-IMU = Inertial(0.001, (0.0, 0.0, 0.0), (0.0001, 0.0, 0.0, 0.000001, 0.0, 0.0001))
+IMU = Inertial(0.001, (0.0, 0.0, 0.0), (0.0001, 0.0, 0.0, 0.000001, 0.0, 0.0001))  # aliengoZ1 robot.xacro imu_link
 
-# Legs: name -> (front/rear sign sx, right/left sign sy). Right legs use -y, rear legs use -x.
+# Legs: name -> (front_hind, mirror) as robot.xacro instantiates leg.xacro (+x front, +y left).
 LEGS: dict[str, tuple[int, int]] = {"FR": (1, -1), "FL": (1, 1), "RR": (-1, -1), "RL": (-1, 1)}
 
-# Per-leg link inertials written for FR. The hip mirrors in x (front/rear) and y (right/left),
-# the thigh ("upper") only in y, the calf ("lower") and toe not at all (robot.md §1.2).
-HIP_FR = Inertial(
-    1.993, (-0.022191, -0.015144, -1.5e-05), (0.002903894, 7.185e-05, -1.262e-06, 0.004907517, 1.75e-06, 0.005586944)
+HIP_FL = Inertial(  # const.xacro hip_*
+    1.993,
+    (-0.022191, 0.015144, -0.000015),
+    (0.002446735, -0.00059805, 0.000001945, 0.003925876, 0.000001284, 0.004148145),
 )
-UPPER_FR = Inertial(
+THIGH_FL = Inertial(  # const.xacro thigh_*
     0.639,
-    (-0.005607, 0.003877, -0.048199),
-    (0.005666803, -3.597e-06, 0.000491446, 0.005847229, -1.0086e-05, 0.000369811),
+    (-0.005607, -0.003877, -0.048199),
+    (0.004173855, 0.000010284, -0.000318874, 0.004343802, 0.000109233, 0.000340136),
 )
-LOWER = Inertial(
-    0.207, (0.002781, 6.3e-05, -0.142518), (0.006341369, -3e-09, -8.7951e-05, 0.006355157, -1.336e-06, 3.9188e-05)
+CALF = Inertial(  # const.xacro calf_* (the 2020 release's Ixx 0.00634 was corrected to 0.00213)
+    0.207,
+    (0.002781, 0.000063, -0.142518),
+    (0.002129279, 0.000000039, 0.000005757, 0.002141463, -0.000000516, 0.000037583),
 )
-TOE = Inertial(0.06, (0.0, 0.0, 0.0), (1.6854e-05, 0.0, 0.0, 1.6854e-05, 0.0, 1.6854e-05))
+FOOT_RADIUS, FOOT_MASS = 0.0265, 0.06  # const.xacro foot_radius, foot_mass
+_FOOT_I = 2.0 * FOOT_MASS / 5.0 * FOOT_RADIUS**2  # leg.xacro: a solid sphere
+FOOT = Inertial(FOOT_MASS, (0.0, 0.0, 0.0), (_FOOT_I, 0.0, 0.0, _FOOT_I, 0.0, _FOOT_I))
 
-HIP_X, HIP_Y, THIGH_Y, SEGMENT = 0.2399, 0.051, 0.083, 0.25
-LEG_EFFORT, LEG_VELOCITY = 44.4, 40.0
-HIP_LIMITS = (-1.2217304764, 1.2217304764)
-CALF_LIMITS = (-2.77507351067, -0.645771823238)
+# Rotors: fixed bodies at the motor locations (leg.xacro ``*_rotor``; no collision upstream either).
+HIP_ROTOR = Inertial(0.146, (0.0, 0.0, 0.0), (0.000138702, 0.0, 0.0, 0.000083352, 0.0, 0.000083352))
+THIGH_ROTOR = Inertial(0.146, (0.0, 0.0, 0.0), (0.000083352, 0.0, 0.0, 0.000138702, 0.0, 0.000083352))
+CALF_ROTOR = Inertial(0.132, (0.0, 0.0, 0.0), (0.000145463, 0.0, 0.0, 0.000133031, 0.0, 0.000145463))
+HIP_ROTOR_XY: tuple[float, float] = (0.139985, 0.051)  # on the trunk, front-left
+THIGH_ROTOR_Y, CALF_ROTOR_Y = 0.0298, -0.0997  # on the hip / on the thigh, left legs
 
-TRUNK_SHAPE = Shape("box", (0.647, 0.15, 0.112))
+HIP_X, HIP_Y, THIGH_Y, HIP_SHAPE_Y, SEGMENT = (
+    0.2407,
+    0.051,
+    0.0868,
+    0.083,
+    0.25,
+)  # leg_offset_*, thigh_offset, hip_offset
+DEG = math.pi / 180.0
+# const.xacro ratings per joint: (lower, upper) [rad], effort [N·m], velocity [rad/s]. The thigh
+# is ``continuous`` in leg.xacro; its range from const.xacro is applied here (-120°…240°).
+HIP_RATING = ((-70 * DEG, 70 * DEG), 35.278, 20.0)
+THIGH_RATING = ((-120 * DEG, 240 * DEG), 35.278, 20.0)
+CALF_RATING = ((-159 * DEG, -37 * DEG), 44.4, 15.89)
+
+TRUNK_SHAPE = Shape("box", (0.647, 0.15, 0.112))  # trunk_length, trunk_width, trunk_height
 IMU_SHAPE = Shape("box", (0.001, 0.001, 0.001))
-UPPER_SHAPE = Shape("box", (0.25, 0.0374, 0.043), (0.0, 0.0, -0.125), (0.0, HALF_PI, 0.0))
-LOWER_SHAPE = Shape("box", (0.25, 0.0208, 0.016), (0.0, 0.0, -0.125), (0.0, HALF_PI, 0.0))
-TOE_SHAPE = Shape("sphere", (0.0265,))  # collision r 0.0265 (the pybullet_data visual is r 0.0165)
+THIGH_SHAPE = Shape("box", (SEGMENT, 0.0374, 0.043), (0.0, 0.0, -SEGMENT / 2), (0.0, HALF_PI, 0.0))
+CALF_SHAPE = Shape("box", (SEGMENT, 0.0208, 0.016), (0.0, 0.0, -SEGMENT / 2), (0.0, HALF_PI, 0.0))
+FOOT_SHAPE = Shape("sphere", (FOOT_RADIUS,))
+ROTOR_SHAPE = (0.035, 0.02)  # visual only: radius, length
 
 
-def hip_shape(sy: int) -> Shape:
-    """Hip motor cylinder, axis along y, centred on the thigh joint."""
-    return Shape("cylinder", (0.046, 0.0418), (0.0, sy * THIGH_Y, 0.0), (HALF_PI, 0.0, 0.0))
+def hip_shape(mirror: int) -> Shape:
+    """Hip motor cylinder, axis along y, at ``hip_offset`` from the hip joint (leg.xacro)."""
+    return Shape("cylinder", (0.046, 0.0418), (0.0, mirror * HIP_SHAPE_Y, 0.0), (HALF_PI, 0.0, 0.0))
 
 
 # --------------------------------------------------------------------------------------------
-# §3 Z1 arm (unitree_ros z1_description, current) and §4 mount
+# Z1 arm (z1_description ``const.xacro`` / ``z1.urdf``) and the mount (aliengoZ1 ``const.xacro``)
 # --------------------------------------------------------------------------------------------
-ARM_MOUNT: Vec3 = (0.2535, 0.0, 0.056)  # trunk_arm_joint: link00 on the trunk's top face
+ARM_MOUNT: Vec3 = (0.2535, 0.0, 0.056)  # trunk_length / 2 - 0.07, 0, trunk_height / 2: link00 on the trunk's top
 
 ARM_INERTIALS: dict[str, Inertial] = {
     "link00": Inertial(
@@ -151,7 +177,7 @@ ARM_INERTIALS: dict[str, Inertial] = {
     ),
 }
 
-# name, parent, child, origin xyz, axis, lower, upper, effort, damping (= friction) — robot.md §3.1.
+# name, parent, child, origin xyz, axis, lower, upper, effort, damping (= friction) — z1.urdf.
 ARM_JOINTS: list[tuple[str, str, str, Vec3, Vec3, float, float, float, float]] = [
     ("joint1", "link00", "link01", (0.0, 0.0, 0.0585), (0, 0, 1), -2.6179938779914944, 2.6179938779914944, 30.0, 1.0),
     ("joint2", "link01", "link02", (0.0, 0.0, 0.045), (0, 1, 0), 0.0, 2.9670597283903604, 60.0, 2.0),
@@ -162,7 +188,7 @@ ARM_JOINTS: list[tuple[str, str, str, Vec3, Vec3, float, float, float, float]] =
 ]
 ARM_VELOCITY = 3.1415
 
-# Z1 collision cylinders (robot.md §3.4): (radius, length), origin xyz, origin rpy.
+# Z1 collision cylinders (z1.urdf): (radius, length), origin xyz, origin rpy.
 ARM_SHAPES: dict[str, list[Shape]] = {
     "link00": [Shape("cylinder", (0.0325, 0.051), (0.0, 0.0, 0.0255))],
     "link01": [],
@@ -178,19 +204,26 @@ ARM_SHAPES: dict[str, list[Shape]] = {
     "link04": [Shape("cylinder", (0.0325, 0.067), (0.072, 0.0, 0.0))],
     "link05": [],
     "link06": [Shape("cylinder", (0.0325, 0.051), (0.0255, 0.0, 0.0), (0.0, HALF_PI, 0.0))],
-    # Upstream the gripper only has STL collision meshes; approximated here (robot.md §3.4 note):
-    # stator = one box for the motor housing, from the flange face (x = 0) to x = 0.095, slightly
-    # wider than the 0.065 m Z1 motors; mover = one box for both jaws closed (jointGripper = 0),
-    # from the gripper motor axis (x = 0) to the fingertip at link06 + 0.186 (= mover + 0.086).
-    "gripperStator": [Shape("box", (0.095, 0.07, 0.065), (0.0475, 0.0, 0.0))],
-    "gripperMover": [Shape("box", (0.086, 0.04, 0.03), (0.043, 0.0, 0.0))],
+    # Upstream the gripper has STL collision meshes only; each is covered here by its bounding
+    # box: the stator from the flange face (x = 0) to x = 0.095, the mover (both jaws closed,
+    # jointGripper = 0) from the gripper motor axis to the fingertips at link06 + 0.200
+    # (= mover + 0.100); both ±0.041 m wide (y), as the meshes, and 0.065 m high (z), the
+    # height of the Z1 motor housings.
+    "gripperStator": [Shape("box", (0.095, 0.082, 0.065), (0.0475, 0.0, 0.0))],
+    "gripperMover": [Shape("box", (0.100, 0.082, 0.065), (0.050, 0.0, 0.0))],
 }
 GRIPPER_JOINTS = [  # the gripper has no DoF in this project: jointGripper is held at 0 (fixed)
     Joint("gripperStator", "fixed", "link06", "gripperStator", (0.051, 0.0, 0.0)),
     Joint("jointGripper", "fixed", "gripperStator", "gripperMover", (0.049, 0.0, 0.0)),
 ]
 
-COLOURS = {"white": "0.9 0.9 0.9 1", "grey": "0.25 0.25 0.25 1", "black": "0.08 0.08 0.08 1", "red": "0.8 0.0 0.0 1"}
+COLOURS = {
+    "white": "0.9 0.9 0.9 1",
+    "grey": "0.25 0.25 0.25 1",
+    "black": "0.08 0.08 0.08 1",
+    "red": "0.8 0.0 0.0 1",
+    "green": "0.1 0.5 0.2 1",
+}
 
 
 # --------------------------------------------------------------------------------------------
@@ -223,7 +256,10 @@ def emit_shape(tag: str, s: Shape, material: str | None = None) -> list[str]:
     return lines + [f"    </{tag}>"]
 
 
-def emit_link(name: str, inertial: Inertial, shapes: list[Shape], colour: str) -> list[str]:
+def emit_link(
+    name: str, inertial: Inertial, shapes: list[Shape], colour: str, visuals: list[str] | None = None
+) -> list[str]:
+    """A link whose visuals are its collision primitives, or ``visuals`` (already emitted)."""
     ixx, ixy, ixz, iyy, iyz, izz = (num(x) for x in inertial.inertia)
     lines = [
         f'  <link name="{name}">',
@@ -233,6 +269,8 @@ def emit_link(name: str, inertial: Inertial, shapes: list[Shape], colour: str) -
         f'      <inertia ixx="{ixx}" ixy="{ixy}" ixz="{ixz}" iyy="{iyy}" iyz="{iyz}" izz="{izz}"/>',
         "    </inertial>",
     ]
+    if visuals is not None:
+        lines += visuals
     for s in shapes:
         lines += emit_shape("visual", s, colour)
     for s in shapes:
@@ -255,23 +293,48 @@ def emit_joint(j: Joint) -> list[str]:
     return lines + ["  </joint>"]
 
 
-def leg_parts(leg: str, sx: int, sy: int) -> list[str]:
-    """Joints and links of one leg from the FR tables and the leg's sign pattern."""
-    hip, upper, lower, toe = (f"{leg}_{p}" for p in ("hip", "upper", "lower", "toe"))
-    mx, my = sx, -sy  # reflections of this leg relative to FR (sx = +1, sy = -1)
-    moving = dict(effort=LEG_EFFORT, velocity=LEG_VELOCITY, damping=0.0, friction=0.0)
+def rotor(name: str, parent: str, xyz: Vec3, inertial: Inertial, rpy: Vec3) -> list[str]:
+    """A rotor as a fixed body (visual cylinder, no collision, as upstream)."""
+    visual = emit_shape("visual", Shape("cylinder", ROTOR_SHAPE, rpy=rpy), "green")
+    return emit_joint(Joint(f"{name}_joint", "fixed", parent, name, xyz)) + emit_link(
+        name, inertial, [], "green", visual
+    )
+
+
+def leg_parts(leg: str, fh: int, mirror: int) -> list[str]:
+    """Joints and links of one leg from the front-left tables, mirrored as leg.xacro does:
+    hip CoM x·fh, y·m, products xy·m·fh, xz·fh, yz·m; thigh CoM y·m, products xy·m, yz·m."""
+    hip, thigh, calf, foot = (f"{leg}_{p}" for p in ("hip", "thigh", "calf", "foot"))
+    h, t = HIP_FL, THIGH_FL
+    (ixx, ixy, ixz, iyy, iyz, izz), (x, y, z) = h.inertia, h.com
+    hip_i = Inertial(h.mass, (x * fh, y * mirror, z), (ixx, ixy * mirror * fh, ixz * fh, iyy, iyz * mirror, izz))
+    (ixx, ixy, ixz, iyy, iyz, izz), (x, y, z) = t.inertia, t.com
+    thigh_i = Inertial(t.mass, (x, y * mirror, z), (ixx, ixy * mirror, ixz, iyy, iyz * mirror, izz))
+
+    def moving(rating) -> dict:
+        (lo, hi), effort, velocity = rating
+        return dict(lower=lo, upper=hi, effort=effort, velocity=velocity, damping=0.0, friction=0.0)
+
     out = emit_joint(
-        Joint(f"{hip}_joint", "revolute", "trunk", hip, (sx * HIP_X, sy * HIP_Y, 0.0), (1, 0, 0), *HIP_LIMITS, **moving)
+        Joint(
+            f"{hip}_joint", "revolute", "trunk", hip, (fh * HIP_X, mirror * HIP_Y, 0.0), (1, 0, 0), **moving(HIP_RATING)
+        )
     )
-    out += emit_link(hip, HIP_FR.mirrored(mx, my), [hip_shape(sy)], "grey")
-    out += emit_joint(Joint(f"{upper}_joint", "continuous", hip, upper, (0.0, sy * THIGH_Y, 0.0), (0, 1, 0), **moving))
-    out += emit_link(upper, UPPER_FR.mirrored(1, my), [UPPER_SHAPE], "white")
+    out += emit_link(hip, hip_i, [hip_shape(mirror)], "grey")
+    rx, ry = HIP_ROTOR_XY
+    out += rotor(f"{leg}_hip_rotor", "trunk", (fh * rx, mirror * ry, 0.0), HIP_ROTOR, (0.0, HALF_PI, 0.0))
     out += emit_joint(
-        Joint(f"{lower}_joint", "revolute", upper, lower, (0.0, 0.0, -SEGMENT), (0, 1, 0), *CALF_LIMITS, **moving)
+        Joint(f"{thigh}_joint", "revolute", hip, thigh, (0.0, mirror * THIGH_Y, 0.0), (0, 1, 0), **moving(THIGH_RATING))
     )
-    out += emit_link(lower, LOWER, [LOWER_SHAPE], "white")
-    out += emit_joint(Joint(f"{leg}_toe_fixed", "fixed", lower, toe, (0.0, 0.0, -SEGMENT)))
-    return out + emit_link(toe, TOE, [TOE_SHAPE], "grey")
+    out += emit_link(thigh, thigh_i, [THIGH_SHAPE], "white")
+    out += rotor(f"{leg}_thigh_rotor", hip, (0.0, mirror * THIGH_ROTOR_Y, 0.0), THIGH_ROTOR, (HALF_PI, 0.0, 0.0))
+    out += emit_joint(
+        Joint(f"{calf}_joint", "revolute", thigh, calf, (0.0, 0.0, -SEGMENT), (0, 1, 0), **moving(CALF_RATING))
+    )
+    out += emit_link(calf, CALF, [CALF_SHAPE], "white")
+    out += rotor(f"{leg}_calf_rotor", thigh, (0.0, mirror * CALF_ROTOR_Y, 0.0), CALF_ROTOR, (HALF_PI, 0.0, 0.0))
+    out += emit_joint(Joint(f"{foot}_fixed", "fixed", calf, foot, (0.0, 0.0, -SEGMENT)))
+    return out + emit_link(foot, FOOT, [FOOT_SHAPE], "grey")
 
 
 def arm_parts() -> list[str]:
@@ -293,7 +356,7 @@ def emit_urdf() -> str:
     """The complete URDF text (deterministic: the test compares it with the committed file)."""
     lines = [
         '<?xml version="1.0"?>',
-        "<!-- GENERATED by robot_description/generate_urdf.py from the robot facts (robot.md).",
+        "<!-- GENERATED by robot_description/generate_urdf.py from Unitree's description files.",
         "     Do not edit by hand: edit the tables in generate_urdf.py and re-run it.",
         "     Primitive geometry only; the gripper boxes approximate Unitree's STL meshes. -->",
         '<robot name="aliengo_z1">',
@@ -302,8 +365,8 @@ def emit_urdf() -> str:
     lines += emit_link("trunk", TRUNK, [TRUNK_SHAPE], "white")
     lines += emit_joint(Joint("imu_joint", "fixed", "trunk", "imu_link", (0.0, 0.0, 0.0)))
     lines += emit_link("imu_link", IMU, [IMU_SHAPE], "red")
-    for leg, (sx, sy) in LEGS.items():
-        lines += leg_parts(leg, sx, sy)
+    for leg, (fh, mirror) in LEGS.items():
+        lines += leg_parts(leg, fh, mirror)
     lines += arm_parts()
     return "\n".join(lines + ["</robot>", ""])
 

@@ -45,8 +45,37 @@ def resolve_config(cls: type, profiles: dict, opts: StageOptions) -> Any:
     return resolve(cls, profiles, opts.profile, overrides)
 
 
-def robot_record(spec: RobotSpec) -> dict:
-    return {"name": spec.name, "hash": spec.hash, "spec": str(spec.path.name), "urdf": spec.urdf_path.name}
+# What depends on the robot's kinematics alone (chain, EE, partial reference, arm–body geometry):
+# these kinds are identified by the spec's kinematic hash, so a mass or rating change keeps them.
+# Everything that simulates the robot is identified by the full hash.
+KINEMATIC_KINDS = frozenset({"dataset", "knf"})
+
+
+def robot_hash(spec: RobotSpec, kind: str) -> str:
+    """The robot hash that identifies an artifact of ``kind`` (and that its loaders check)."""
+    return spec.kinematic_hash if kind in KINEMATIC_KINDS else spec.hash
+
+
+def note_other_robot(console: Console, art: Artifact, spec: RobotSpec, what: str) -> None:
+    """One line when ``art`` was trained on another version of the robot than ``spec`` (an LLC
+    carried over to a corrected robot: its observation and action layouts must still match)."""
+    theirs = str(art.manifest["robot"].get("hash"))
+    if theirs != robot_hash(spec, art.kind):
+        console.print(
+            f"{what} {art.id}: trained on another version of the robot (spec hash {theirs[:12]}, now "
+            f"{robot_hash(spec, art.kind)[:12]}); used on this one, whose observation and action layouts it must share"
+        )
+
+
+def robot_record(spec: RobotSpec, kind: str) -> dict:
+    return {
+        "name": spec.name,
+        "hash": robot_hash(spec, kind),
+        "identity": "kinematic" if kind in KINEMATIC_KINDS else "full",
+        "full_hash": spec.hash,
+        "spec": str(spec.path.name),
+        "urdf": spec.urdf_path.name,
+    }
 
 
 class StageRun:
@@ -70,7 +99,8 @@ class StageRun:
         self.store = ArtifactStore(opts.artifacts_dir)
         ids = {k: a.id for k, a in self.inputs.items()} if inputs else dict(input_ids or {})
         self.by_id_only = not inputs and bool(input_ids)
-        self.id = artifact_id(opts.profile, id_dict(config), ids, self.spec.hash)
+        self.robot_hash = robot_hash(self.spec, kind)
+        self.id = artifact_id(opts.profile, id_dict(config), ids, self.robot_hash)
         self.builder: ArtifactBuilder | None = None
         self.t0 = time.perf_counter()
 
@@ -113,7 +143,7 @@ class StageRun:
         art = self.builder.commit(
             config=self.config_dict,
             inputs=self.inputs,
-            robot=robot_record(self.spec),
+            robot=robot_record(self.spec, self.kind),
             metrics=metrics,
             known_hashes=known_hashes,
         )
@@ -133,14 +163,14 @@ class StageRun:
                     continue
                 if head.get("kind") != self.kind or head.get("id") != self.id:
                     continue
-                ArtifactStore(d.parent).load(str(manifest.parent), self.kind, robot_hash=self.spec.hash)
+                ArtifactStore(d.parent).load(str(manifest.parent), self.kind, robot_hash=self.robot_hash)
                 dest = self.store.path(self.kind, self.id)
                 tmp = dest.parent / f".install-{self.id}"
                 shutil.rmtree(tmp, ignore_errors=True)
                 shutil.copytree(manifest.parent, tmp)
                 os.replace(tmp, dest)
                 self.console.print(f"installed the shipped {self.kind} {self.id} from {manifest.parent}")
-                return self.store.load(self.id, self.kind, robot_hash=self.spec.hash, deep=False)
+                return self.store.load(self.id, self.kind, robot_hash=self.robot_hash, deep=False)
         return None
 
     def shipped_partial(self) -> Path | None:

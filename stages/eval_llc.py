@@ -1,9 +1,10 @@
 """``pake eval-llc``: seeded episodes over the full command ranges (or a commands file).
 
 Reports mean ± std (and median, p90) across episodes of the planar-velocity, yaw-rate, height,
-roll and pitch tracking errors, each an episode mean after the settling time (DESIGN.md §5), the
-fall rate and the mean mechanical power Σ|τ·q̇|; writes JSON, a per-episode CSV and a PNG of one
-episode's time series.
+roll and pitch tracking errors and of the EE position / orientation error against the FK of the
+commanded reference (in H), each an episode mean after the settling time (docs/design.md), the
+fall rate, the share of episodes in which the arm touches the body, and the mean mechanical
+power Σ|τ·q̇|; writes JSON, a per-episode CSV and a PNG of one episode's time series.
 """
 
 from __future__ import annotations
@@ -27,9 +28,12 @@ from pake.mdp.commands import Commands, CommandSampler
 from pake.mdp.curriculum import progress
 from pake.rl.frozen import FrozenPolicy
 from pake.robot import load_spec
+from stages.common import note_other_robot
 
 ERRORS = ERROR_NAMES
-UNITS = {"vel_xy": "m/s", "yaw_rate": "rad/s", "height": "m", "roll": "rad", "pitch": "rad"}
+UNITS = {
+    "vel_xy": "m/s", "yaw_rate": "rad/s", "height": "m", "roll": "rad", "pitch": "rad", "ref_ee_pos": "m", "ref_ee_ori": "rad"
+}  # fmt: skip
 
 
 LOCKSTEP = 16  # episodes a worker runs at once in one batched env (one policy inference per step)
@@ -88,6 +92,7 @@ def _record(index: int, seed: int, cmd: Commands, ep: dict, trace: list | None) 
         **dict(zip(("h", "roll_cmd", "pitch_cmd"), cmd.base.tolist())),
         **{f"err_{k}": ep["errors"][k] for k in ERRORS},
         "fell": ep["fell"],
+        "arm_contact": ep["arm_contact"],
         "length": ep["length"],
         "power": ep["power"],
     }
@@ -124,7 +129,8 @@ def evaluate(
     if not 0.0 <= arm_uniform_prob <= 1.0:
         raise PakeError(f"--arm-uniform-prob {arm_uniform_prob}: expected a share in [0, 1]")
     spec = load_spec(robot)
-    llc = store.load(llc_ref, "llc", robot_hash=spec.hash)  # id or path, hash-checked
+    llc = store.load(llc_ref, "llc")  # id or path, its files hash-checked
+    note_other_robot(console, llc, spec, "llc")
     llc_id, llc_dir = llc.id, llc.path
     env_cfg = from_dict(LLCEnvConfig, llc.config["env"], source=f"llc {llc_dir} config:")
     if not env_cfg.curriculum.initial <= curriculum <= 1.0:
@@ -160,6 +166,7 @@ def evaluate(
         "episode_s": env_cfg.episode_s,
         "errors": {k: {**stats(np.array([r[f"err_{k}"] for r in records], float)), "unit": UNITS[k]} for k in ERRORS},
         "fall_rate": float(np.mean([r["fell"] for r in records])),
+        "arm_contact_rate": float(np.mean([r["arm_contact"] for r in records])),
         "power_w": stats(np.array([r["power"] for r in records], float)),
     }
     out_dir = out_dir or store.root / "reports" / f"eval-llc-{llc_id}"

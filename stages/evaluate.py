@@ -90,6 +90,7 @@ def _record(name: str, ep: dict, summary: dict) -> dict:
         "episode": ep["index"],
         **{k: summary["errors"][k] for k in METRICS},
         "fell": summary["fell"],
+        "arm_contact": summary["arm_contact"],
         "x": ep["target"][0],
         "y": ep["target"][1],
         "z": ep["target"][2],
@@ -143,7 +144,7 @@ def run(opts: StageOptions, hlc_ref: str) -> Artifact:
     knf_id = hlc.manifest["inputs"].get("knf", {}).get("id")
     if knf_id is None:
         raise PakeError(f"artifact {hlc.path}: records no knf input")
-    knf = store.load(knf_id, "knf", robot_hash=spec.hash)
+    knf = store.load(knf_id, "knf", robot_hash=spec.kinematic_hash)
     # The system is evaluated with the env it was trained in; only the episode timing is ours.
     env = from_dict(HLCEnvConfig, hlc.config["env"], source=f"hlc {hlc.path} config:")
     env.llc.episode_s, env.llc.settle_s = cfg.episode_s, cfg.settle_s
@@ -197,6 +198,7 @@ def build_table(records: list[dict], methods, spec) -> dict:
         table[m] = {
             "errors": errs,
             "fall_rate": float(np.mean([r["fell"] for r in rows])),
+            "arm_contact_rate": float(np.mean([r["arm_contact"] for r in rows])),
             "workspace_m3": feasible_workspace(
                 pts, np.nan_to_num(pos, nan=np.inf), np.nan_to_num(ori, nan=np.inf), center, size
             ),
@@ -205,8 +207,8 @@ def build_table(records: list[dict], methods, spec) -> dict:
 
 
 def markdown_table(table: dict) -> str:
-    head = "| method | " + " | ".join(f"{n} [{u}]" for n, u in METRICS.values()) + " | fall rate |"
-    lines = [head, "|" + " --- |" * (len(METRICS) + 2)]
+    head = "| method | " + " | ".join(f"{n} [{u}]" for n, u in METRICS.values()) + " | fall rate | arm touches body |"
+    lines = [head, "|" + " --- |" * (len(METRICS) + 3)]
     for m, row in table.items():
         cells = []
         for k in METRICS:
@@ -216,7 +218,7 @@ def markdown_table(table: dict) -> str:
                 if s["mean"] is None
                 else f"{s['mean']:.3f} ± {s['std']:.3f} (med {s['median']:.3f}, p90 {s['p90']:.3f})"
             )
-        lines.append(f"| {m} | " + " | ".join(cells) + f" | {row['fall_rate']:.1%} |")
+        lines.append(f"| {m} | " + " | ".join(cells) + f" | {row['fall_rate']:.1%} | {row['arm_contact_rate']:.1%} |")
     return "\n".join(lines)
 
 

@@ -106,7 +106,7 @@ def render_hlc(hlc_ref: str, store: ArtifactStore, robot: str, out: Path, second
     check_video_path(out)
     spec = load_spec(robot)
     hlc = store.load(hlc_ref, "hlc", robot_hash=spec.hash)
-    knf = store.load(hlc.manifest["inputs"]["knf"]["id"], "knf", robot_hash=spec.hash)
+    knf = store.load(hlc.manifest["inputs"]["knf"]["id"], "knf", robot_hash=spec.kinematic_hash)
     cfg = from_dict(HLCEnvConfig, hlc.config["env"], source=f"hlc {hlc.path} config:")
     cfg.llc.episode_s = seconds
     env = METHODS["PAKE"].build(MethodInputs(spec, cfg, str(knf.path), str(store.root), hlc.path))

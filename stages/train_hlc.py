@@ -156,7 +156,7 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
     cfg: HLCTrainConfig = resolve_config(HLCTrainConfig, PROFILES, opts)
     spec = load_spec(cfg.robot)
     store = ArtifactStore(opts.artifacts_dir)
-    knf_art = store.load(knf_ref, "knf", robot_hash=spec.hash)
+    knf_art = store.load(knf_ref, "knf", robot_hash=spec.kinematic_hash)
     llc_art = store.load(llc_ref, "llc", robot_hash=spec.hash)
     cfg.hlc_ppo.pi, cfg.hlc_ppo.vf = SIZES[cfg.size]
     check_llc_env(cfg.env.llc, llc_art)

@@ -157,7 +157,7 @@ def _resume_source(ref: str, store: ArtifactStore, cfg_dict: dict, spec) -> dict
     if path.is_file():
         state, where = T.load_checkpoint(path), str(path)
     else:
-        art = store.load(ref, KIND, robot_hash=spec.hash)
+        art = store.load(ref, KIND, robot_hash=spec.kinematic_hash)
         state, where = T.load_checkpoint(art.path / MODEL_FILE), f"knf {art.id}"
     if not isinstance(state, dict) or "state_dict" not in state:
         raise PakeError(f"--resume-from {ref}: {where} is not a train-knf checkpoint or knf model")
@@ -214,7 +214,7 @@ def run(
     from pake.robot import load_spec
 
     spec = load_spec(cfg.robot)
-    data_art = store.load(dataset, "dataset", robot_hash=spec.hash)
+    data_art = store.load(dataset, "dataset", robot_hash=spec.kinematic_hash)
     data = Dataset.open(data_art.path)
     check_dataset(data, spec, data_art)
     if cfg.holdout_rows >= len(data):
@@ -247,7 +247,7 @@ def run(
         stage.log(f"resuming from {CHECKPOINT} at step {source['step']}")
     elif resume_from is not None or resume:
         ref = resume_from
-        if ref is None and (found := find_resumable(store, stage.config_dict, spec.hash)) is not None:
+        if ref is None and (found := find_resumable(store, stage.config_dict, spec.kinematic_hash)) is not None:
             ref = str(found.path)
         if ref is None:
             stage.log("--resume: no checkpoint or shorter knf artifact of this config; starting from scratch")

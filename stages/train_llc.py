@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import torch
 
 from pake.artifacts import Artifact, ArtifactStore
+from pake.artifacts.store import MANIFEST, read_manifest
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
 from pake.mdp.curriculum import passes_gate
@@ -26,7 +27,7 @@ from pake.rl.frozen import NORMALIZER_FILE, POLICY_FILE
 from pake.rl.ppo_config import PPOConfig
 from pake.rl.training import build_model, load_model, make_vec_env, train
 from pake.robot import DEFAULT_SPEC, load_spec
-from stages.common import StageOptions, StageRun, resolve_config, summary_table
+from stages.common import StageOptions, StageRun, note_other_robot, pretrained_dirs, resolve_config, summary_table
 
 KIND = "llc"
 
@@ -78,35 +79,54 @@ PROFILES = {
 
 
 # A profile's later legs: each continues the leg before (as ``--init-from`` would) with these
-# settings on top of the profile's and the user's. The local LLC was trained so across sessions:
-# 10 M steps with the tracking gate at 0.65, which held λ_c near 0.6 for its last 6 M steps,
-# then on to 20 M with the gate at 0.6 so that the curriculum reaches the full ranges (λ_c ≈ 1
-# from 18 M on), then on to 26 M on the full ranges, then on to 32 M with half of the episodes'
-# arm targets uniform over the arm's reference ranges (the KNF decodes whole-workspace arm
-# postures, which the 26 M LLC fell under) and the gate back at its default (λ_c stays at 1).
+# settings on top of the profile's and the user's; a leg with ``"init"`` continues that LLC
+# instead (an artifact id, shipped), which may have been trained on an earlier version of the
+# robot with the same observation and action layouts.
+# The local LLC was trained so across sessions: 10 M steps with the tracking gate at 0.65, which
+# held λ_c near 0.6 for its last 6 M steps, then on to 20 M with the gate at 0.6 so that the
+# curriculum reaches the full ranges (λ_c ≈ 1 from 18 M on), then on to 26 M on the full ranges,
+# then on to 32 M with half of the episodes' arm targets uniform over the arm's reference ranges
+# (the KNF decodes whole-workspace arm postures, which the 26 M LLC fell under) and the gate back
+# at its default (λ_c stays at 1). Those four legs ran on pybullet_data's 2020 Aliengo; leg 5
+# continues the 32 M LLC on Unitree's current Aliengo (heavier trunk, rotors, rated joints,
+# configured friction, arm–body contact) with three episodes in four reaching over the whole arm
+# range, where the 32 M LLC fell most.
+PREVIOUS_ROBOT_LLC = "local-fbc6e7c82c"  # leg 4, shipped as artifacts/pretrained/llc-local-aliengo2020
 LEGS: dict[str, list[dict]] = {
     "local": [
         {"ppo.total_timesteps": 20_000_000, "env.curriculum.gate_tracking": 0.6},
         {"ppo.total_timesteps": 26_000_000, "env.curriculum.gate_tracking": 0.6},
         {"ppo.total_timesteps": 32_000_000, "env.commands.arm_uniform_prob": 0.5, "ppo.overlap": True},
+        {
+            "init": PREVIOUS_ROBOT_LLC,
+            "ppo.total_timesteps": 40_000_000,
+            "env.commands.arm_uniform_prob": 0.75,
+            "ppo.overlap": True,
+        },
     ],
 }
 
 
 def leg_options(opts: StageOptions, leg: dict) -> StageOptions:
     """The options of a later leg: the profile's and the user's ``--set`` and then the leg's."""
-    return dataclasses.replace(opts, overrides=[*opts.overrides, *(f"{k}={json.dumps(v)}" for k, v in leg.items())])
+    settings = {k: v for k, v in leg.items() if k != "init"}
+    return dataclasses.replace(
+        opts, overrides=[*opts.overrides, *(f"{k}={json.dumps(v)}" for k, v in settings.items())]
+    )
 
 
-def profile_legs(opts: StageOptions) -> tuple[list[StageOptions], list[StageRun]]:
-    """The profile's legs: their options and their runs, each known by id (its input is the
-    leg before)."""
-    legs = [opts] + [leg_options(opts, leg) for leg in LEGS.get(opts.profile, [])]
+def profile_legs(opts: StageOptions) -> tuple[list[StageOptions], list[StageRun], list[str | None]]:
+    """The profile's legs: their options, their runs (each known by id; its input is the leg
+    before or the leg's ``init``) and the ``init`` each names (None: the leg before)."""
+    plan = [{}] + LEGS.get(opts.profile, [])
+    legs = [opts] + [leg_options(opts, leg) for leg in plan[1:]]
+    inits: list[str | None] = [leg.get("init") for leg in plan]
     stages: list[StageRun] = []
-    for leg in legs:
+    for leg, init in zip(legs, inits):
         cfg = resolve_config(LLCTrainConfig, PROFILES, leg)
-        stages.append(StageRun(KIND, cfg, leg, input_ids={"init": stages[-1].id} if stages else None))
-    return legs, stages
+        source = init or (stages[-1].id if stages else None)
+        stages.append(StageRun(KIND, cfg, leg, input_ids={"init": source} if source else None))
+    return legs, stages, inits
 
 
 def curriculum_gate(env: LLCEnvConfig, summary: dict) -> bool:
@@ -144,10 +164,13 @@ def batch_fn(cfg: LLCTrainConfig):
 
 
 def warm_start(opts: StageOptions, cfg: LLCTrainConfig, ref: str) -> Artifact:
-    """The finished LLC a run continues from (``--init-from``): same robot, fewer steps than
-    this run's budget. Its policy, normaliser, step counter, curriculum level and learning curve
-    carry over, so sessions of a few hours each add up to one longer training."""
-    init = ArtifactStore(opts.artifacts_dir).load(ref, KIND, robot_hash=load_spec(cfg.robot).hash)
+    """The finished LLC a run continues from (``--init-from``): fewer steps than this run's
+    budget. Its policy, normaliser, step counter, curriculum level and learning curve carry over,
+    so sessions of a few hours each add up to one longer training. An LLC of another version of
+    the robot continues too, as long as its observation and action layouts are this robot's
+    (checked when its policy is loaded onto this run's env)."""
+    init = find_llc(opts, ref)
+    note_other_robot(opts.console, init, load_spec(cfg.robot), "--init-from")
     steps = int(init.metrics.get("env_steps", 0))
     if steps >= cfg.ppo.total_timesteps:
         raise PakeError(
@@ -157,23 +180,42 @@ def warm_start(opts: StageOptions, cfg: LLCTrainConfig, ref: str) -> Artifact:
     return init
 
 
+def find_llc(opts: StageOptions, ref: str) -> Artifact:
+    """An LLC by id or path: in the artifact store, else shipped in ``pretrained/`` (any robot)."""
+    store = ArtifactStore(opts.artifacts_dir)
+    try:
+        return store.load(ref, KIND)
+    except PakeError:
+        for d in pretrained_dirs(store):
+            for manifest in sorted(d.glob(f"*/{MANIFEST}")):
+                if manifest.parent.name.endswith(".eval"):
+                    continue
+                head = read_manifest(manifest.parent)
+                if head.get("kind") == KIND and head.get("id") == ref:
+                    return ArtifactStore(d.parent).load(str(manifest.parent), KIND)
+        raise
+
+
 def run(opts: StageOptions, resume: bool = False, init_from: str | None = None) -> Artifact:
     """The profile's run and then its later legs (:data:`LEGS`); with ``init_from`` only the one
     run continuing that LLC. Each leg is an artifact of its own; training starts after the latest
     leg that is built or shipped, so a shipped last leg needs none of the earlier ones."""
     if init_from is not None:
         return run_leg(opts, resume, init_from)
-    legs, stages = profile_legs(opts)
+    legs, stages, inits = profile_legs(opts)
     art, start = None, 0
     for k in reversed(range(len(stages))):
         if (art := stages[k].existing() or stages[k].shipped()) is not None:
             stages[k].console.print(f"[green]llc {art.id} (leg {k + 1} of {len(legs)}) is up to date[/] ({art.path})")
             start = k + 1
             break
-    if art is None:
+        if inits[k] is not None:  # this leg starts from a named LLC, not from the legs before it
+            start = k
+            break
+    if art is None and start == 0:
         art, start = run_leg(legs[0], resume), 1
-    for leg in legs[start:]:
-        art = run_leg(leg, resume, str(art.path))
+    for k in range(start, len(legs)):
+        art = run_leg(legs[k], resume, inits[k] or str(art.path))
     return art
 
 

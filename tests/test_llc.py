@@ -290,8 +290,9 @@ def test_eval_llc_and_render_on_the_smoke_policy(smoke_llc, tmp_path):
     root, art = smoke_llc
     store = ArtifactStore(root)
     res = evaluate(art.id, store, str(SPEC.path), 2, 0, 1, None, tmp_path / "eval", Console(file=io.StringIO()))
-    assert res["episodes"] == 2 and set(res["errors"]) == {"vel_xy", "yaw_rate", "height", "roll", "pitch"}
-    assert 0.0 <= res["fall_rate"] <= 1.0
+    assert res["episodes"] == 2
+    assert set(res["errors"]) == {"vel_xy", "yaw_rate", "height", "roll", "pitch", "ref_ee_pos", "ref_ee_ori"}
+    assert 0.0 <= res["fall_rate"] <= 1.0 and 0.0 <= res["arm_contact_rate"] <= 1.0
     for name in ("eval_llc.json", "episodes.csv", "episode0.png"):
         assert (tmp_path / "eval" / name).is_file()
     gif = render_llc(art.id, store, str(SPEC.path), tmp_path / "a.gif", 0.3, 10, 0, None)
@@ -413,13 +414,20 @@ def test_a_profile_with_legs_continues_its_first_run(smoke_llc, tmp_path, monkey
     assert [d.name for d in (fresh / "llc").iterdir()] == [art.id]
 
 
-def test_the_shipped_llc_is_the_local_profiles_last_leg(tmp_path):
-    """`make all` on a fresh clone finds `pretrained/llc-local` by id: the id of the local
-    profile's last leg (every leg's settings, booleans included, resolve)."""
-    _, stages = train_llc.profile_legs(StageOptions(profile="local", artifacts_dir=tmp_path))
-    assert stages[-1].config.ppo.overlap and stages[-1].config.env.commands.arm_uniform_prob == 0.5
-    manifest = json.loads((REPO / "artifacts" / "pretrained" / "llc-local" / "manifest.json").read_text())
-    assert manifest["id"] == stages[-1].id
+def test_the_local_profiles_last_leg_is_shipped_or_continues_a_shipped_llc(tmp_path):
+    """`make all` on a fresh clone finds the local LLC by id: either `pretrained/llc-local` is the
+    local profile's last leg (every leg's settings, booleans included, resolve), or that leg
+    continues an LLC that is shipped (leg 5 starts from the previous robot's 32 M LLC)."""
+    _, stages, inits = train_llc.profile_legs(StageOptions(profile="local", artifacts_dir=tmp_path))
+    last = stages[-1].config
+    assert last.ppo.overlap and last.env.commands.arm_uniform_prob == 0.75
+    shipped = {}
+    for m in (REPO / "artifacts" / "pretrained").glob("*/manifest.json"):
+        head = json.loads(m.read_text())
+        shipped[head["id"]] = head
+    if stages[-1].id not in shipped:
+        assert inits[-1] == train_llc.PREVIOUS_ROBOT_LLC and inits[-1] in shipped
+        assert stages[-1].inputs == {} and stages[-1].id != inits[-1]
 
 
 def test_init_from_continues_a_finished_llc(smoke_llc, tmp_path):
@@ -450,3 +458,23 @@ def test_eval_llc_can_sample_arm_targets_over_the_whole_arm_range(smoke_llc, tmp
     assert res["arm_uniform_prob"] == 1.0
     with pytest.raises(PakeError, match="--arm-uniform-prob"):
         evaluate(art.id, store, str(SPEC.path), 4, 0, 1, None, tmp_path / "f", quiet, arm_uniform_prob=1.5)
+
+
+def test_init_from_carries_an_llc_over_to_a_corrected_robot(smoke_llc, tmp_path):
+    """An LLC trained on another version of the robot (here: a lighter trunk) continues on this
+    one when the layouts match, with one line saying so; its evaluation on this robot works too."""
+    from stages.eval_llc import evaluate
+
+    robot = tmp_path / "robot"
+    shutil.copytree(REPO / "robot_description", robot)
+    urdf = robot / "aliengo_z1.urdf"
+    urdf.write_text(urdf.read_text().replace('<mass value="11.644"/>', '<mass value="9.041"/>', 1))
+    old = train_llc.run(opts(tmp_path / "old", f"robot={robot / 'aliengo_z1.toml'}"))
+    assert old.manifest["robot"]["hash"] != SPEC.hash
+    o = opts(tmp_path, "ppo.total_timesteps=512")
+    art = train_llc.run(o, init_from=str(old.path))
+    assert art.metrics["env_steps"] == 512 and art.manifest["robot"]["hash"] == SPEC.hash
+    assert "trained on another version of the robot" in o.console.file.getvalue()
+    out = Console(file=io.StringIO(), width=200)
+    res = evaluate(str(old.path), ArtifactStore(tmp_path), str(SPEC.path), 2, 0, 1, None, tmp_path / "e", out)
+    assert res["episodes"] == 2 and "another version of the robot" in out.file.getvalue()

@@ -49,6 +49,7 @@ def make_state(**kw) -> RobotState:
         ee_lin_vel=np.zeros(3),
         ee_ang_vel=np.zeros(3),
         fall_contact=False,
+        arm_contact=False,
     )
     base.update(kw)
     base.setdefault("base_rot", quat_xyzw_to_matrix(base["base_quat"]))

@@ -1,6 +1,8 @@
 """The generated Aliengo + Z1 URDF: mass, joints, kinematics, and PD behaviour in PyBullet.
 
-Facts checked against reference/robot.md (§1 Aliengo, §3 Z1, §3.2 frame origins, §4 mount).
+The expected values are written here, from Unitree's current description files (unitree_ros
+``aliengo_description`` const.xacro / leg.xacro, ``z1_description`` z1.urdf, ``aliengoZ1_description``
+mount), so a change of the generator's tables is caught; docs/robot.md lists them.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import pybullet as p
 import pybullet_data
 import pytest
 
+from pake.robot import load_spec
 from pake.sim.bullet_robot import BulletRobot, load_robot, pd_torque
 
 DESC = Path(__file__).resolve().parents[1] / "robot_description"
@@ -23,14 +26,44 @@ URDF = DESC / "aliengo_z1.urdf"
 SPEC = tomllib.loads((DESC / "aliengo_z1.toml").read_text())
 LEGS, ARM = SPEC["joints"]["legs"], SPEC["joints"]["arm"]
 Q_LEGS, Q_ARM = np.array(SPEC["nominal"]["legs"]), np.array(SPEC["nominal"]["arm"])
-PD, LIMITS = SPEC["pd"], SPEC["limits"]
-TOTAL_MASS = 25.859  # 20.638 Aliengo + 4.4187 arm + 0.80225 gripper (robot.md)
+PD = SPEC["pd"]
+LOADED = load_spec()
+LEGS_EFFORT, ARM_EFFORT = LOADED.legs_effort, LOADED.arm_effort
+TOTAL_MASS = 30.158  # Aliengo 24.937 (trunk 11.644 + imu 0.001 + 4 × 3.323) + arm 4.4187 + gripper 0.80225
 DT = 1.0 / 500.0
 
-EXPECTED_MOVABLE = [f"{leg}_{part}_joint" for leg in ("FR", "FL", "RR", "RL") for part in ("hip", "upper", "lower")] + [
+EXPECTED_MOVABLE = [f"{leg}_{part}_joint" for leg in ("FR", "FL", "RR", "RL") for part in ("hip", "thigh", "calf")] + [
     f"joint{i}" for i in range(1, 7)
 ]
-# robot.md §3.2: frame origins at q = 0 in the trunk frame (arm mounted at (0.2535, 0, 0.056)).
+DEG = math.pi / 180
+# Unitree aliengo_description const.xacro, per joint kind: (lower, upper) rad, effort N·m, velocity rad/s.
+LEG_RATINGS = {
+    "hip": ((-70 * DEG, 70 * DEG), 35.278, 20.0),
+    "thigh": ((-120 * DEG, 240 * DEG), 35.278, 20.0),
+    "calf": ((-159 * DEG, -37 * DEG), 44.4, 15.89),
+}
+# Front-left leg (Unitree's reference leg): link -> (mass, CoM, (ixx, ixy, ixz, iyy, iyz, izz)).
+FL_INERTIALS = {
+    "trunk": (11.644, (0.008811, 0.003839, 0.000273), (0.051944892, 0.001703617, 0.000235941, 0.24693924, 0.000119783, 0.270948307)),
+    "FL_hip": (1.993, (-0.022191, 0.015144, -0.000015), (0.002446735, -0.00059805, 0.000001945, 0.003925876, 0.000001284, 0.004148145)),
+    "FL_thigh": (0.639, (-0.005607, -0.003877, -0.048199), (0.004173855, 0.000010284, -0.000318874, 0.004343802, 0.000109233, 0.000340136)),
+    "FL_calf": (0.207, (0.002781, 0.000063, -0.142518), (0.002129279, 0.000000039, 0.000005757, 0.002141463, -0.000000516, 0.000037583)),
+    "FL_hip_rotor": (0.146, (0, 0, 0), (0.000138702, 0, 0, 0.000083352, 0, 0.000083352)),
+    "FL_thigh_rotor": (0.146, (0, 0, 0), (0.000083352, 0, 0, 0.000138702, 0, 0.000083352)),
+    "FL_calf_rotor": (0.132, (0, 0, 0), (0.000145463, 0, 0, 0.000133031, 0, 0.000145463)),
+    "FL_foot": (0.06, (0, 0, 0), (1.6854e-05, 0, 0, 1.6854e-05, 0, 1.6854e-05)),
+}  # fmt: skip
+# Joint origins of the front-left leg and its rotors (leg_offset_x/y, thigh_offset, rotor offsets).
+FL_ORIGINS = {
+    "FL_hip_joint": (0.2407, 0.051, 0.0),
+    "FL_thigh_joint": (0.0, 0.0868, 0.0),
+    "FL_calf_joint": (0.0, 0.0, -0.25),
+    "FL_foot_fixed": (0.0, 0.0, -0.25),
+    "FL_hip_rotor_joint": (0.139985, 0.051, 0.0),
+    "FL_thigh_rotor_joint": (0.0, 0.0298, 0.0),
+    "FL_calf_rotor_joint": (0.0, -0.0997, 0.0),
+}
+# frame origins at q = 0 in the trunk frame (arm mounted at (0.2535, 0, 0.056)).
 FRAMES_AT_ZERO = {
     "link00": (0.2535, 0.0, 0.056),
     "link01": (0.2535, 0.0, 0.1145),
@@ -63,10 +96,10 @@ def robot_upper(robot: BulletRobot, joint: str) -> float:
 def pd_step(robot: BulletRobot, q_legs: np.ndarray, q_arm: np.ndarray) -> None:
     """One physics step of the explicit PD (legs) + PD with gravity feed-forward (arm)."""
     q, qd = robot.joint_states(LEGS)
-    robot.apply_torques(LEGS, pd_torque(q, qd, q_legs, PD["legs_kp"], PD["legs_kd"], LIMITS["legs_effort"]))
+    robot.apply_torques(LEGS, pd_torque(q, qd, q_legs, PD["legs_kp"], PD["legs_kd"], LEGS_EFFORT))
     q, qd = robot.joint_states(ARM)
     tau_g = robot.gravity_torques(ARM)
-    robot.apply_torques(ARM, pd_torque(q, qd, q_arm, PD["arm_kp"], PD["arm_kd"], LIMITS["arm_effort"], tau_g))
+    robot.apply_torques(ARM, pd_torque(q, qd, q_arm, PD["arm_kp"], PD["arm_kd"], ARM_EFFORT, tau_g))
     p.stepSimulation(physicsClientId=robot.client_id)
 
 
@@ -80,13 +113,13 @@ def test_generated_urdf_is_up_to_date():
 
 def test_urdf_mass_sum():
     masses = [float(m.get("value")) for m in ET.parse(URDF).getroot().iter("mass")]
-    assert sum(masses) == pytest.approx(TOTAL_MASS, rel=0.01)
+    assert sum(masses) == pytest.approx(TOTAL_MASS, abs=0.01)
 
 
 def test_pybullet_total_mass(client):
     robot = load_robot(client, URDF, (0, 0, 0.5), (0, 0, 0, 1), fixed_base=False)
     total = sum(p.getDynamicsInfo(robot.body_id, i, physicsClientId=client)[0] for i in robot.links.values())
-    assert total == pytest.approx(TOTAL_MASS, rel=0.01)
+    assert total == pytest.approx(TOTAL_MASS, abs=0.01)
 
 
 def test_movable_joints_in_actuator_order(client):
@@ -110,30 +143,50 @@ def test_load_robot_zeroes_joint_damping(client):
         assert robot.joint_states([joint])[1][0] == pytest.approx(1.0, abs=0.01), joint
 
 
-def test_aliengo_part_matches_pybullet_data():
-    """The Aliengo joints and inertials equal pybullet_data's aliengo.urdf (robot.md §1)."""
-    ours = ET.parse(URDF).getroot()
-    ref = ET.parse(Path(pybullet_data.getDataPath()) / "aliengo" / "aliengo.urdf").getroot()
+def test_aliengo_part_matches_unitree_current_description():
+    """Masses, inertias, joint origins, ranges and ratings of the legs are Unitree's current ones,
+    mirrored per leg as leg.xacro does (hip CoM x by front/hind and y by side; thigh CoM y)."""
+    root = ET.parse(URDF).getroot()
 
-    def nums(el: ET.Element | None, attr: str) -> list[float]:
-        return [float(v) for v in el.get(attr, "0 0 0").split()] if el is not None else [0.0, 0.0, 0.0]
+    def inertial(link: str) -> tuple[float, tuple, tuple]:
+        el = root.find(f"link[@name='{link}']/inertial")
+        com = tuple(float(v) for v in el.find("origin").get("xyz").split())
+        keys = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
+        return float(el.find("mass").get("value")), com, tuple(float(el.find("inertia").get(k)) for k in keys)
 
-    def limits(joint: ET.Element) -> dict[str, float]:
-        lim = joint.find("limit")
-        return {} if lim is None else {k: float(v) for k, v in lim.attrib.items()}
+    for link, (mass, com, inertia) in FL_INERTIALS.items():
+        got = inertial(link)
+        assert got[0] == mass and got[1] == pytest.approx(com) and got[2] == pytest.approx(inertia), link
+    # The right-rear leg mirrors both ways: hip CoM (+x, −y), products xy·(+1), xz·(−1), yz·(−1).
+    m, (x, y, z), (ixx, ixy, ixz, iyy, iyz, izz) = FL_INERTIALS["FL_hip"]
+    assert inertial("RR_hip") == (m, pytest.approx((-x, -y, z)), pytest.approx((ixx, ixy, -ixz, iyy, -iyz, izz)))
+    for joint, xyz in FL_ORIGINS.items():
+        for leg, (sx, sy) in {"FL": (1, 1), "FR": (1, -1), "RL": (-1, 1), "RR": (-1, -1)}.items():
+            el = root.find(f"joint[@name='{joint.replace('FL', leg)}']/origin")
+            fx = sx if joint.endswith(("hip_joint", "hip_rotor_joint")) else 1  # only the hips move front/rear
+            want = (fx * xyz[0], sy * xyz[1], xyz[2])
+            assert tuple(float(v) for v in el.get("xyz").split()) == pytest.approx(want), joint.replace("FL", leg)
+    for leg in ("FR", "FL", "RR", "RL"):
+        for part, ((lo, hi), effort, velocity) in LEG_RATINGS.items():
+            j = LOADED.urdf.joints[f"{leg}_{part}_joint"]
+            assert j.type == "revolute" and (j.lower, j.upper) == pytest.approx((lo, hi)), j.name
+            assert (j.effort, j.velocity) == (effort, velocity), j.name
+    assert list(LOADED.arm_effort) == [30.0, 60.0, 30.0, 30.0, 30.0, 30.0]  # z1.urdf
+    assert list(LOADED.arm_velocity) == [3.1415] * 6
 
-    for joint in ref.iter("joint"):
-        mine = ours.find(f"joint[@name='{joint.get('name')}']")
-        assert mine is not None and mine.get("type") == joint.get("type"), joint.get("name")
-        assert nums(mine.find("origin"), "xyz") == nums(joint.find("origin"), "xyz")
-        assert nums(mine.find("axis"), "xyz") == nums(joint.find("axis"), "xyz")
-        assert limits(mine) == limits(joint), joint.get("name")
-    for link in ref.iter("link"):
-        mine, theirs = ours.find(f"link[@name='{link.get('name')}']/inertial"), link.find("inertial")
-        assert float(mine.find("mass").get("value")) == float(theirs.find("mass").get("value"))
-        assert nums(mine.find("origin"), "xyz") == nums(theirs.find("origin"), "xyz")
-        inertia = {k: float(v) for k, v in mine.find("inertia").attrib.items()}
-        assert inertia == {k: float(v) for k, v in theirs.find("inertia").attrib.items()}, link.get("name")
+
+def test_gripper_collision_covers_unitree_gripper():
+    """The gripper's collision boxes reach link06 + 0.200 m and are ±0.041 m wide (Unitree's meshes)."""
+    root = ET.parse(URDF).getroot()
+    reach = {"gripperStator": 0.051, "gripperMover": 0.051 + 0.049}  # the links' offsets from link06
+    far = []
+    for link, offset in reach.items():
+        box = root.find(f"link[@name='{link}']/collision")
+        size = [float(v) for v in box.find("geometry/box").get("size").split()]
+        x = float(box.find("origin").get("xyz").split()[0])
+        far.append(offset + x + size[0] / 2)
+        assert size[1] / 2 == pytest.approx(0.041), link
+    assert max(far) == pytest.approx(0.200)
 
 
 def test_pytorch_kinematics_chains():
@@ -150,7 +203,7 @@ def test_pytorch_kinematics_chains():
 
 
 def test_arm_frames_at_zero(client):
-    """PyBullet FK, fixed base at identity, q = 0: every arm frame of robot.md §3.2, EE included."""
+    """PyBullet FK, fixed base at identity, q = 0: every arm frame (z1.urdf on the mount), EE included."""
     robot = load_robot(client, URDF, (0, 0, 0), (0, 0, 0, 1), fixed_base=True)
     for link, expected in FRAMES_AT_ZERO.items():
         state = p.getLinkState(
@@ -161,7 +214,7 @@ def test_arm_frames_at_zero(client):
 
 
 def test_centres_of_mass(client):
-    """robot.md §3.3 / §4: arm CoM (folded, with gripper) in link00 and the whole-body CoM in the
+    """Arm CoM (folded, with gripper) in link00 (z1_description) and the whole-body CoM in the
     trunk frame at the stance (0, 0.8, -1.5) with the arm folded (q = 0)."""
     robot = load_robot(client, URDF, (0, 0, 0), (0, 0, 0, 1))  # floating: a fixed base reports mass 0
     set_joints(robot, LEGS, Q_LEGS)
@@ -180,7 +233,7 @@ def test_centres_of_mass(client):
 
     arm_links = [f"link0{i}" for i in range(7)] + ["gripperStator", "gripperMover"]
     np.testing.assert_allclose(com(arm_links) - FRAMES_AT_ZERO["link00"], (-0.0619, 0, 0.1220), atol=3e-4)
-    np.testing.assert_allclose(com(list(robot.links)), (0.035, 0.001, 0.020), atol=1e-3)
+    np.testing.assert_allclose(com(list(robot.links)), (0.0308, 0.0015, 0.0178), atol=1e-3)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -189,10 +242,10 @@ def test_centres_of_mass(client):
 def test_standing_at_nominal_pose(client):
     """Nominal stance on flat ground, explicit PD for 2 s: the base settles and stays upright.
 
-    Measured (legs kp 100 / kd 1): the trunk drops 2.75 cm at t ≈ 0.14 s while the PD picks up the
-    load from zero torque, then settles at ≈ 1.93 cm (mean over the last 0.5 s). That static
-    sag is what kp = 100 gives under the ≈ 13 N·m front-calf load (13 / 100 = 0.13 rad calf
-    error). So the 2 cm bound applies to the settled sink; the transient peak is bounded at 3 cm.
+    Measured (legs kp 100 / kd 1, the 30.16 kg robot): the trunk drops 3.3 cm at t ≈ 0.14 s while
+    the PD picks up the load from zero torque, then settles at ≈ 2.5 cm (mean over the last
+    0.5 s): the static sag kp = 100 gives under the front calves' load. So 3 cm bounds the settled
+    sink and 4 cm the transient peak.
     """
     p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=client)
     p.setGravity(0, 0, -9.81, physicsClientId=client)
@@ -205,7 +258,7 @@ def test_standing_at_nominal_pose(client):
         p.getLinkState(robot.body_id, robot.link_index(f), computeForwardKinematics=True, physicsClientId=client)[4][2]
         for f in SPEC["joints"]["feet"]
     ]
-    np.testing.assert_allclose(feet_z, 0.0265, atol=1e-3)  # feet touch the ground (toe r 0.0265)
+    np.testing.assert_allclose(feet_z, 0.0265, atol=1e-3)  # feet touch the ground (foot r 0.0265)
 
     sinks, tilts = [], []
     for _ in range(int(2.0 / DT)):
@@ -215,8 +268,8 @@ def test_standing_at_nominal_pose(client):
         sinks.append(height - pos[2])
         tilts.append(math.acos(min(1.0, up[2])))
     settled = float(np.mean(sinks[-int(0.5 / DT) :]))
-    assert settled < 0.02, f"settled sink {settled:.4f} m"
-    assert max(sinks) < 0.03, f"peak sink {max(sinks):.4f} m"
+    assert settled < 0.03, f"settled sink {settled:.4f} m"
+    assert max(sinks) < 0.04, f"peak sink {max(sinks):.4f} m"
     assert max(tilts) < 0.1, f"tilt {max(tilts):.3f} rad"
 
 

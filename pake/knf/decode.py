@@ -65,7 +65,7 @@ class Knf:
             "state_dict": self.flow.state_dict(),
             "normalizer": self.norm.to_dict(),
             "ref_names": list(self.spec.ref_names),
-            "robot_hash": self.spec.hash,
+            "robot_hash": self.spec.kinematic_hash,
             **extra,
         }
 
@@ -74,8 +74,8 @@ class Knf:
         if not isinstance(state, dict) or state.get("format") != MODEL_FORMAT:
             raise PakeError(f"{where}: not a KNF model file (format {MODEL_FORMAT} expected)")
         spec = spec or load_spec()
-        if state["robot_hash"] != spec.hash:
-            raise PakeError(f"{where}: trained for another robot spec (hash {state['robot_hash'][:12]})")
+        if state["robot_hash"] != spec.kinematic_hash:
+            raise PakeError(f"{where}: trained for another robot kinematics (hash {state['robot_hash'][:12]})")
         flow = KnfFlow(**state["flow"])
         flow.load_state_dict(state["state_dict"])
         flow.requires_grad_(False)
@@ -91,7 +91,7 @@ class Knf:
             where = str(path)
         else:
             spec = spec or load_spec()
-            art = ArtifactStore(artifacts_dir).load(str(ref), "knf", robot_hash=spec.hash)
+            art = ArtifactStore(artifacts_dir).load(str(ref), "knf", robot_hash=spec.kinematic_hash)
             path, where = art.path / MODEL_FILE, f"knf {art.id}"
         try:
             state = torch.load(path, map_location="cpu", weights_only=False)

@@ -22,6 +22,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 
+from pake.eval.metrics import orientation_error, position_error
 from pake.mdp.commands import CommandRanges, Commands, CommandSampler
 from pake.mdp.context import FeetTimers, StepContext, build_context
 from pake.mdp.curriculum import CurriculumConfig, progress
@@ -33,7 +34,9 @@ from pake.mdp.terminations import TerminationConfig, fallen
 from pake.robot import RobotSpec
 from pake.sim.world import RobotState, SimWorld, WorldConfig
 
-ERROR_NAMES = ("vel_xy", "yaw_rate", "height", "roll", "pitch")  # DESIGN.md §5
+# Tracking errors (docs/design.md): torso velocity and partial reference, then the EE pose
+# against the FK of the commanded reference, in H: what the LLC alone reaches of an EE target.
+ERROR_NAMES = ("vel_xy", "yaw_rate", "height", "roll", "pitch", "ref_ee_pos", "ref_ee_ori")
 
 
 def one_env_only(env, what: str) -> None:
@@ -70,12 +73,14 @@ class _Episodes:
         self.errors = np.zeros((n, len(ERROR_NAMES)))
         self.n_err = np.zeros(n, dtype=np.int64)
         self.terms = np.zeros((n, n_terms))  # weighted reward terms, in Reward.names order
+        self.arm_contact = np.zeros(n, dtype=bool)  # the arm touched the body in this episode
 
     def reset(self, j: int) -> None:
         self.reward[j] = self.power[j] = 0.0
         self.errors[j] = 0.0
         self.n_err[j] = 0
         self.terms[j] = 0.0
+        self.arm_contact[j] = False
 
 
 class LLCEnv(gym.Env):
@@ -88,7 +93,7 @@ class LLCEnv(gym.Env):
         n = num_envs
         if cfg.world.gui and n > 1:
             raise ValueError(f"world.gui: PyBullet opens one GUI window per process, not {n}")
-        self.worlds = [SimWorld(spec, cfg.world, cfg.terminations.fall_contact_links) for _ in range(n)]
+        self.worlds = [SimWorld(spec, cfg.world) for _ in range(n)]
         self.sampler = CommandSampler(spec, cfg.commands)
         self.reward = Reward(cfg.rewards)
         self.n_legs, self.n_arm = len(spec.legs), len(spec.arm)
@@ -250,14 +255,16 @@ class LLCEnv(gym.Env):
         return {"actor": self.obs.actor(), "critic": self.obs.critic()}
 
     def tracking_errors(self) -> np.ndarray:
-        """(num_envs, 5): planar velocity, yaw rate, height, roll, pitch errors of the current step
-        (DESIGN.md §5)."""
+        """(num_envs, 7): planar velocity, yaw rate, height, roll, pitch errors of the current step,
+        then the EE position and orientation errors against the reference's FK (docs/design.md)."""
         c = self.context
         out = np.empty((self.num_envs, len(ERROR_NAMES)))
         dv = c.lin_vel_h[:, :2] - c.cmd.vel[:, :2]
         out[:, 0] = np.sqrt(np.vecdot(dv, dv))
         out[:, 1] = np.abs(c.ang_vel_h[:, 2] - c.cmd.vel[:, 2])
-        out[:, 2:] = np.abs(c.torso - c.cmd.base)
+        out[:, 2:5] = np.abs(c.torso - c.cmd.base)
+        out[:, 5] = position_error(c.ee_pos_h, c.cmd.ee_pos)
+        out[:, 6] = orientation_error(c.ee_rot_h, c.cmd.ee_rot)
         return out
 
     def _record(self, reward: np.ndarray, terms: np.ndarray) -> None:
@@ -265,6 +272,7 @@ class LLCEnv(gym.Env):
         ep.reward += reward
         ep.terms += terms.T
         ep.power += self.state.power
+        ep.arm_contact |= self.state.arm_contact
         settled = self.steps > self.settle_steps
         if settled.any():
             ep.errors += np.where(settled[:, None], self.tracking_errors(), 0.0)
@@ -281,6 +289,7 @@ class LLCEnv(gym.Env):
             "terms": {k: float(v) / n for k, v in zip(self.reward.names, ep.terms[j])},
             "errors": dict(zip(ERROR_NAMES, errs.tolist())),
             "power": float(ep.power[j]) / n,
+            "arm_contact": bool(ep.arm_contact[j]),
             "curriculum": self.lam,
         }
 

@@ -13,13 +13,7 @@ from pake.mdp.context import StepContext
 
 @dataclass
 class TerminationConfig:
-    fall_contact_links: tuple[str, ...] = (
-        "trunk",
-        "FR_upper",
-        "FL_upper",
-        "RR_upper",
-        "RL_upper",
-    )  # trunk / thigh ground contact
+    # Which links' ground contact is a fall is a robot fact: the spec's ``joints.fall_contact``.
     min_height: float = 0.18  # m
     max_tilt: float = 1.0  # rad between the base z axis and the world z axis
 

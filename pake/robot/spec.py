@@ -1,4 +1,4 @@
-"""The robot spec: the single source of robot facts for every stage (DESIGN.md §4).
+"""The robot spec: the single source of robot facts for every stage (docs/design.md).
 
 A spec is a TOML file next to a URDF. Stages read joint order, nominal pose, gains, limits,
 the EE link and the partial-reference definition from here, never from constants in code.
@@ -7,6 +7,7 @@ the EE link and the partial-reference definition from here, never from constants
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import tomllib
 from dataclasses import dataclass
@@ -34,6 +35,9 @@ class RobotSpec:
     legs: tuple[str, ...]
     arm: tuple[str, ...]
     feet: tuple[str, ...]
+    fall_contact: tuple[str, ...]  # links whose ground contact is a fall
+    self_collision_arm: tuple[str, ...]  # arm links that collide with ...
+    self_collision_body: tuple[str, ...]  # ... these body links
     nominal_legs: np.ndarray
     nominal_arm: np.ndarray
     nominal_base_height: float
@@ -42,14 +46,16 @@ class RobotSpec:
     arm_kp: np.ndarray
     arm_kd: np.ndarray
     arm_gravity_compensation: bool
-    legs_effort: np.ndarray
+    legs_effort: np.ndarray  # effort ratings [N·m], the URDF's
     arm_effort: np.ndarray
-    thigh_range: tuple[float, float]
+    legs_velocity: np.ndarray  # velocity ratings [rad/s], the URDF's
+    arm_velocity: np.ndarray
     ref_names: tuple[str, ...]
     ref_units: tuple[str, ...]
     ref_low: np.ndarray
     ref_high: np.ndarray
-    hash: str
+    hash: str  # everything: what simulates the robot is identified by it
+    kinematic_hash: str  # the chain, the EE, the reference and the arm–body geometry only
 
     @property
     def urdf_path(self) -> Path:
@@ -95,6 +101,39 @@ def _vec(value, n: int, what: str, path: Path) -> np.ndarray:
     return arr
 
 
+def _rating(urdf: Urdf, names: tuple[str, ...], key: str, path: Path) -> np.ndarray:
+    """The URDF's ``<limit effort|velocity>`` of each joint, which must be positive and finite."""
+    values = np.array([getattr(urdf.joints[n], key) for n in names], dtype=np.float64)
+    bad = [n for n, v in zip(names, values) if not (math.isfinite(v) and v > 0)]
+    if bad:
+        raise PakeError(f"{path}: joints {bad} need a positive finite <limit {key}=...>")
+    return values
+
+
+def kinematic_hash(
+    urdf: Urdf, base: str, ee: str, collision_links: tuple[str, ...], pref: dict, legs: tuple[str, ...], nominal: dict
+) -> str:
+    """A hash of what the dataset and the KNF depend on: the joints from the base to the EE and
+    to the arm–body collision links (origins, axes, ranges), those links' collision geometry,
+    the nominal angles of the leg joints on those paths, and the partial-reference definition.
+    Masses, inertias, ratings and gains are left out, so they keep the dataset and KNF ids."""
+    joints: dict[str, UrdfJoint] = {}
+    for tip in (ee, *collision_links):
+        joints.update((j.name, j) for j in urdf.path_between(base, tip))
+    nominal_legs = dict(zip(legs, nominal.get("legs", ())))
+    record = {
+        "base": base,
+        "ee": ee,
+        "joints": [
+            [j.name, j.type, j.parent, j.child, j.xyz, j.rpy, j.axis, j.lower, j.upper, nominal_legs.get(j.name)]
+            for j in joints.values()
+        ],
+        "collision": {link: urdf.collision_xml.get(link, "") for link in collision_links},
+        "partial_reference": pref,
+    }
+    return hashlib.sha256(json.dumps(record, sort_keys=True, default=str).encode()).hexdigest()
+
+
 def load_spec(path: str | Path = DEFAULT_SPEC) -> RobotSpec:
     """Load and validate a robot spec against its URDF; errors name the file and the key."""
     path = resolve_path(path)
@@ -111,18 +150,19 @@ def load_spec(path: str | Path = DEFAULT_SPEC) -> RobotSpec:
 
     urdf_path = path.parent / _get(raw, "urdf", "", path)
     urdf = load_urdf(urdf_path)
-    joints, nominal, pd, limits, pref = (
-        _get(raw, k, "", path) for k in ("joints", "nominal", "pd", "limits", "partial_reference")
-    )
+    joints, nominal, pd, pref = (_get(raw, k, "", path) for k in ("joints", "nominal", "pd", "partial_reference"))
     legs = tuple(_get(joints, "legs", "joints.", path))
     arm = tuple(_get(joints, "arm", "joints.", path))
     feet = tuple(joints.get("feet", ()))
+    fall_contact = tuple(joints.get("fall_contact", ()))
+    collide = raw.get("self_collision", {})
+    collide_arm, collide_body = tuple(collide.get("arm", ())), tuple(collide.get("body", ()))
     for name in legs + arm:
         if name not in urdf.joints:
             raise PakeError(f"{path}: spec names joint {name!r}, which {urdf_path.name} lacks")
         if not urdf.joints[name].movable:
             raise PakeError(f"{path}: spec joint {name!r} is {urdf.joints[name].type} in {urdf_path.name}")
-    for link in feet + (raw.get("base_link", ""), raw.get("ee_link", "")):
+    for link in feet + fall_contact + collide_arm + collide_body + (raw.get("base_link", ""), raw.get("ee_link", "")):
         if link not in urdf.link_masses:
             raise PakeError(f"{path}: spec names link {link!r}, which {urdf_path.name} lacks")
 
@@ -153,6 +193,10 @@ def load_spec(path: str | Path = DEFAULT_SPEC) -> RobotSpec:
 
     digest = hashlib.sha256(raw_bytes + b"\0" + urdf_path.read_bytes()).hexdigest()
     nl, na = len(legs), len(arm)
+    for name in legs + arm:
+        j = urdf.joints[name]
+        if not (math.isfinite(j.lower) and math.isfinite(j.upper)):
+            raise PakeError(f"{urdf_path}: joint {name!r} needs a finite range <limit lower upper>")
     return RobotSpec(
         path=path,
         name=_get(raw, "name", "", path),
@@ -162,6 +206,9 @@ def load_spec(path: str | Path = DEFAULT_SPEC) -> RobotSpec:
         legs=legs,
         arm=arm,
         feet=feet,
+        fall_contact=fall_contact,
+        self_collision_arm=collide_arm,
+        self_collision_body=collide_body,
         nominal_legs=_vec(_get(nominal, "legs", "nominal.", path), nl, "nominal.legs", path),
         nominal_arm=_vec(_get(nominal, "arm", "nominal.", path), na, "nominal.arm", path),
         nominal_base_height=float(_get(nominal, "base_height", "nominal.", path)),
@@ -170,12 +217,14 @@ def load_spec(path: str | Path = DEFAULT_SPEC) -> RobotSpec:
         arm_kp=_vec(_get(pd, "arm_kp", "pd.", path), na, "pd.arm_kp", path),
         arm_kd=_vec(_get(pd, "arm_kd", "pd.", path), na, "pd.arm_kd", path),
         arm_gravity_compensation=bool(pd.get("arm_gravity_compensation", False)),
-        legs_effort=_vec(_get(limits, "legs_effort", "limits.", path), nl, "limits.legs_effort", path),
-        arm_effort=_vec(_get(limits, "arm_effort", "limits.", path), na, "limits.arm_effort", path),
-        thigh_range=tuple(_vec(limits.get("thigh_range", (-math.pi, math.pi)), 2, "limits.thigh_range", path)),
+        legs_effort=_rating(urdf, legs, "effort", urdf_path),
+        arm_effort=_rating(urdf, arm, "effort", urdf_path),
+        legs_velocity=_rating(urdf, legs, "velocity", urdf_path),
+        arm_velocity=_rating(urdf, arm, "velocity", urdf_path),
         ref_names=names,
         ref_units=units,
         ref_low=np.asarray(low, dtype=np.float64),
         ref_high=np.asarray(high, dtype=np.float64),
         hash=digest,
+        kinematic_hash=kinematic_hash(urdf, base_link, ee_link, collide_arm + collide_body, pref, legs, nominal),
     )

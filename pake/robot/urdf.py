@@ -41,6 +41,7 @@ class Urdf:
     name: str
     joints: dict[str, UrdfJoint]
     link_masses: dict[str, float] = field(default_factory=dict)
+    collision_xml: dict[str, str] = field(default_factory=dict)  # link -> its <collision> elements, as text
 
     @property
     def movable_joints(self) -> list[str]:
@@ -94,6 +95,10 @@ def load_urdf(path: str | Path) -> Urdf:
         text = mass.get("value", "0") if mass is not None else "0"
         masses[link.get("name", "")] = _floats(text, (0.0,), f"mass of link {link.get('name')!r}", path)[0]
 
+    collision_xml = {
+        link.get("name", ""): "".join(ET.tostring(c, encoding="unicode").strip() for c in link.findall("collision"))
+        for link in root.findall("link")
+    }
     joints: dict[str, UrdfJoint] = {}
     for j in root.findall("joint"):
         name, jtype = j.get("name"), j.get("type")
@@ -128,4 +133,4 @@ def load_urdf(path: str | Path) -> Urdf:
         for link in (parent.get("link", ""), child.get("link", "")):
             if link not in masses:
                 raise PakeError(f"{path}: joint {name!r} refers to undefined link {link!r}")
-    return Urdf(path=path, name=root.get("name", ""), joints=joints, link_masses=masses)
+    return Urdf(path=path, name=root.get("name", ""), joints=joints, link_masses=masses, collision_xml=collision_xml)

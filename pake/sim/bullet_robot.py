@@ -8,8 +8,15 @@ Loading choices (robot.md §2):
   otherwise fight the explicit PD; any damping wanted belongs in the PD law's kd).
 - Link linear/angular damping is zeroed too (PyBullet's default 0.04 is an artificial drag on
   every link; dissipation comes only from the PD kd and the contacts).
+- Every link's lateral friction is 1.0 (PyBullet's default for a URDF without ``<contact>`` is
+  0.5, and Bullet multiplies the two bodies' coefficients), so a contact's friction is the
+  other body's: the ground's friction setting is the effective foot–ground coefficient.
+- With ``self_collision`` = (arm links, body links), the robot collides with itself in those
+  pairs only (``URDF_USE_SELF_COLLISION``, every other pair of its links filtered out).
 - The default velocity motors are switched off (VELOCITY_CONTROL, force 0), so torques sent
   with TORQUE_CONTROL act alone. Those torques last one ``stepSimulation``: re-send each step.
+  (The simulated world drives the joints through the velocity motors instead, each physics step:
+  see ``pake.sim.actuator``.)
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ import numpy as np
 import pybullet as p
 
 LOAD_FLAGS = p.URDF_USE_INERTIA_FROM_FILE | p.URDF_USE_IMPLICIT_CYLINDER
+LINK_FRICTION = 1.0  # the neutral element of Bullet's product of the two bodies' coefficients
 
 
 @dataclass
@@ -95,14 +103,17 @@ def load_robot(
     base_pos: Sequence[float] = (0.0, 0.0, 0.0),
     base_orn: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
     fixed_base: bool = False,
+    self_collision: tuple[Sequence[str], Sequence[str]] | None = None,
 ) -> BulletRobot:
-    """Load the URDF with the base link frame at ``base_pos`` / ``base_orn`` (xyzw quaternion)."""
+    """Load the URDF with the base link frame at ``base_pos`` / ``base_orn`` (xyzw quaternion);
+    ``self_collision`` = (group A, group B): link names that collide across the two groups."""
+    flags = LOAD_FLAGS | (p.URDF_USE_SELF_COLLISION if self_collision else 0)
     body = p.loadURDF(
         str(urdf_path),
         list(base_pos),
         list(base_orn),
         useFixedBase=fixed_base,
-        flags=LOAD_FLAGS,
+        flags=flags,
         physicsClientId=client_id,
     )
     joints: dict[str, int] = {}
@@ -115,11 +126,33 @@ def load_robot(
         if kind != p.JOINT_FIXED:
             movable.append(name)
     for i in links.values():
-        p.changeDynamics(body, i, jointDamping=0.0, linearDamping=0.0, angularDamping=0.0, physicsClientId=client_id)
+        p.changeDynamics(
+            body,
+            i,
+            jointDamping=0.0,
+            linearDamping=0.0,
+            angularDamping=0.0,
+            lateralFriction=LINK_FRICTION,
+            physicsClientId=client_id,
+        )
+    if self_collision:
+        _filter_self_collision(client_id, body, links, *self_collision)
     p.setJointMotorControlArray(
         body, [joints[n] for n in movable], p.VELOCITY_CONTROL, forces=[0.0] * len(movable), physicsClientId=client_id
     )
     return BulletRobot(client_id, body, fixed_base, joints, links, movable)
+
+
+def _filter_self_collision(
+    cid: int, body: int, links: dict[str, int], group_a: Sequence[str], group_b: Sequence[str]
+) -> None:
+    """Keep only the (A, B) link pairs of the robot's self-collision."""
+    keep = {frozenset((links[a], links[b])) for a in group_a for b in group_b}
+    ids = sorted(links.values())
+    for k, i in enumerate(ids):
+        for j in ids[k + 1 :]:
+            if frozenset((i, j)) not in keep:
+                p.setCollisionFilterPair(body, body, i, j, 0, physicsClientId=cid)
 
 
 def pd_torque(

@@ -2,8 +2,14 @@
 
 This layer knows physics only — no commands, rewards or observations (those are MDP terms in
 ``pake/mdp``). One control step = ``substeps`` physics steps, each re-sending PD torques with
-TORQUE_CONTROL (a PyBullet torque lasts one ``stepSimulation``), clipped to the effort limits
-(paper Sec. III-C.1; PyBullet enforces no URDF effort limit itself).
+clipped to the effort ratings and applied through Bullet's velocity motor so that no joint is
+driven past its velocity rating (``pake.sim.actuator``; PyBullet enforces no URDF effort or
+velocity limit itself). Joint ranges are PyBullet's joint limits.
+
+Contact: every robot link has lateral friction 1.0 (PyBullet's default for a URDF without
+``<contact>`` is 0.5) because Bullet multiplies the two bodies' coefficients: the ground's
+friction is then the effective foot–ground coefficient. Arm links collide with the trunk, hips
+and thighs (the spec's ``self_collision`` groups) and with nothing else of the robot.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import pybullet_data
 
 from pake.errors import PakeError
 from pake.robot import RobotSpec
+from pake.sim.actuator import motor_command
 from pake.sim.bullet_robot import load_robot
 
 
@@ -59,6 +66,7 @@ class RobotState:
     ee_lin_vel: np.ndarray  # (3,)
     ee_ang_vel: np.ndarray  # (3,)
     fall_contact: bool | np.ndarray  # a link listed as fall contact touches the ground
+    arm_contact: bool | np.ndarray  # the arm touches the body (the spec's self-collision pairs)
 
     @classmethod
     def zeros(cls, n: int, n_joints: int, n_feet: int) -> RobotState:
@@ -68,9 +76,9 @@ class RobotState:
             "q": (n_joints,), "qd": (n_joints,), "tau": (n_joints,), "power": (),
             "foot_pos": (n_feet, 3), "foot_vel": (n_feet, 3), "foot_contact": (n_feet,),
             "ee_pos": (3,), "ee_quat": (4,), "ee_rot": (3, 3), "ee_lin_vel": (3,), "ee_ang_vel": (3,),
-            "fall_contact": (),
+            "fall_contact": (), "arm_contact": (),
         }  # fmt: skip
-        bools = ("foot_contact", "fall_contact")
+        bools = ("foot_contact", "fall_contact", "arm_contact")
         return cls(**{k: np.zeros((n, *v), dtype=bool if k in bools else float) for k, v in shapes.items()})
 
     def row(self, j: int) -> RobotState:
@@ -81,7 +89,7 @@ class RobotState:
 class SimWorld:
     """One PyBullet client holding a plane and one robot, stepped by explicit PD."""
 
-    def __init__(self, spec: RobotSpec, cfg: WorldConfig, fall_contact_links: tuple[str, ...] = ()):
+    def __init__(self, spec: RobotSpec, cfg: WorldConfig):
         self.spec, self.cfg = spec, cfg
         self.cid = p.connect(p.GUI if cfg.gui else p.DIRECT)
         cid = self.cid
@@ -89,17 +97,25 @@ class SimWorld:
         p.setTimeStep(cfg.physics_dt, physicsClientId=cid)
         p.setPhysicsEngineParameter(numSolverIterations=cfg.solver_iterations, physicsClientId=cid)
         self.plane = p.loadURDF(str(_plane_urdf()), physicsClientId=cid)
-        self.robot = load_robot(cid, spec.urdf_path, base_pos=(0.0, 0.0, spec.nominal_base_height))
+        self.robot = load_robot(
+            cid,
+            spec.urdf_path,
+            base_pos=(0.0, 0.0, spec.nominal_base_height),
+            self_collision=(spec.self_collision_arm, spec.self_collision_body),
+        )
         self.body = self.robot.body_id
         self.joint_ids = self.robot.joint_indices(spec.actuated)
         self.arm_slice = slice(len(spec.legs), len(spec.actuated))
         self.foot_ids = [self.robot.link_index(f) for f in spec.feet]
         self.ee_id = self.robot.link_index(spec.ee_link)
-        self.fall_ids = {self.robot.link_index(n) for n in fall_contact_links}
+        self.fall_ids = {self.robot.link_index(n) for n in spec.fall_contact}
+        self.arm_collision_ids = {self.robot.link_index(n) for n in spec.self_collision_arm}
         self.kp = np.concatenate([np.full(len(spec.legs), spec.legs_kp), spec.arm_kp])
         self.kd = np.concatenate([np.full(len(spec.legs), spec.legs_kd), spec.arm_kd])
         self.effort = np.concatenate([spec.legs_effort, spec.arm_effort])
-        self._kp, self._kd, self._effort = self.kp.tolist(), self.kd.tolist(), self.effort.tolist()
+        self.velocity = np.concatenate([spec.legs_velocity, spec.arm_velocity])
+        self._kp, self._kd = self.kp.tolist(), self.kd.tolist()
+        self._effort, self._velocity = self.effort.tolist(), self.velocity.tolist()
         self._zeros = [0.0] * len(spec.actuated)
         self.joint_friction = np.zeros(len(spec.actuated))
         com = p.getDynamicsInfo(self.body, -1, physicsClientId=cid)[3:5]
@@ -113,7 +129,8 @@ class SimWorld:
 
     # ---- configuration ----------------------------------------------------------------
     def set_ground_friction(self, mu: float) -> None:
-        """Lateral friction of the ground (Bullet multiplies it with the feet's 1.0)."""
+        """Lateral friction of the ground = the effective foot–ground coefficient (the robot's
+        links have 1.0, and Bullet multiplies the two)."""
         p.changeDynamics(self.plane, -1, lateralFriction=float(mu), physicsClientId=self.cid)
 
     def set_joint_friction(self, friction: np.ndarray) -> None:
@@ -139,26 +156,32 @@ class SimWorld:
         return self.robot.gravity_torques(self.spec.actuated, self._q)
 
     def step(self, q_target: np.ndarray, tau_ff: np.ndarray | None = None) -> float:
-        """One control step: ``substeps`` × (read joints, PD + feed-forward, clip, friction,
-        stepSimulation). Returns the mean mechanical power Σ|τ·q̇| [W].
+        """One control step: ``substeps`` × (read joints, PD + feed-forward, effort clip,
+        friction, speed-limited motor, stepSimulation). Returns the mean mechanical power Σ|τ·q̇| [W].
 
         The per-joint law runs on Python floats: for 18 joints that is ~30 % faster than small
         numpy arrays, and this loop runs 500 times per simulated second."""
         body, ids, cid = self.body, self.joint_ids, self.cid
         v0, tanh = self.cfg.joint_friction_velocity, math.tanh
         ff = self._zeros if tau_ff is None else tau_ff.tolist()
-        gains = list(zip(self._kp, self._kd, self._effort, self.joint_friction.tolist(), q_target.tolist(), ff))
+        gains = list(
+            zip(self._kp, self._kd, self._effort, self._velocity, self.joint_friction.tolist(), q_target.tolist(), ff)
+        )
         power = 0.0
         for _ in range(self.cfg.substeps):
             states = p.getJointStates(body, ids, physicsClientId=cid)
-            tau, applied = [], []
-            for (q, qd, _, _), (kp, kd, limit, fric, target, u) in zip(states, gains):
+            tau, speeds, forces = [], [], []
+            for (q, qd, _, _), (kp, kd, effort, vmax, fric, target, u) in zip(states, gains):
                 t = kp * (target - q) - kd * qd + u
-                t = limit if t > limit else (-limit if t < -limit else t)
+                t = effort if t > effort else (-effort if t < -effort else t)
                 tau.append(t)
-                applied.append(t - fric * tanh(qd / v0))
+                speed, force = motor_command(t - fric * tanh(qd / v0), vmax)
+                speeds.append(speed)
+                forces.append(force)
                 power += abs(t * qd)
-            p.setJointMotorControlArray(body, ids, p.TORQUE_CONTROL, forces=applied, physicsClientId=cid)
+            p.setJointMotorControlArray(
+                body, ids, p.VELOCITY_CONTROL, targetVelocities=speeds, forces=forces, physicsClientId=cid
+            )
             p.stepSimulation(physicsClientId=cid)
         self._tau = np.array(tau)
         self._q = [s[0] for s in states]
@@ -191,6 +214,7 @@ class SimWorld:
             elif link in self.foot_ids:
                 contact[self.foot_ids.index(link)] = True
         ee = links[-1]
+        out.arm_contact[j] = bool(p.getContactPoints(bodyA=body, bodyB=body, physicsClientId=cid))
         out.base_pos[j] = base_pos
         out.base_quat[j] = base_quat
         out.base_rot[j].flat = p.getMatrixFromQuaternion(base_quat)
