@@ -4,7 +4,9 @@ A stage's config class holds the ``local`` defaults; each profile is a dict of d
 overrides on top of them. The resolved config (profile + ``--set``) is what an artifact records
 and what its id hashes (DESIGN.md §2-3). A field added after artifacts were built is declared
 with :func:`added_field`: at its default it is left out of the id, so those artifacts (hours of
-training, shipped) keep their ids, while any other value makes a new one.
+training, shipped) keep their ids, while any other value makes a new one. A field that left the
+config (say, a robot fact that moved into the robot spec) is named in its class's
+``REMOVED_FIELDS``: older artifacts that still carry it load, and the value is ignored.
 """
 
 from __future__ import annotations
@@ -158,8 +160,20 @@ def from_dict(cls: type[T], data: dict, source: str = "config") -> T:
     """Rebuild a (nested) config dataclass from its :func:`to_dict` form, e.g. from a manifest."""
     cfg = cls()
     for key, value in _flatten(data):
-        set_key(cfg, key, value, source=source)
+        if not _removed(cfg, key):
+            set_key(cfg, key, value, source=source)
     return cfg
+
+
+def _removed(cfg: Any, key: str) -> bool:
+    """Whether dotted ``key`` names a field its class declares in ``REMOVED_FIELDS``."""
+    *parents, leaf = key.split(".")
+    obj = cfg
+    for part in parents:
+        if not dataclasses.is_dataclass(obj) or part not in _fields(obj):
+            return False
+        obj = getattr(obj, part)
+    return leaf in getattr(type(obj), "REMOVED_FIELDS", ())
 
 
 def _flatten(data: dict, prefix: str = "") -> list[tuple[str, Any]]:

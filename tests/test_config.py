@@ -208,3 +208,16 @@ def test_an_added_field_at_its_default_leaves_the_artifact_id_unchanged():
     changed = Stage(New(flag=True))
     assert id_dict(changed) == to_dict(changed)
     assert artifact_id("local", id_dict(changed), {}, "h") != artifact_id("local", old, {}, "h")
+
+
+def test_a_removed_field_of_an_older_artifact_is_ignored_on_load():
+    """LLCs trained before the fall-contact links moved into the robot spec still load."""
+    from pake.config import from_dict, to_dict
+    from pake.llc.env import LLCEnvConfig
+
+    data = to_dict(LLCEnvConfig())
+    data["terminations"]["fall_contact_links"] = ["trunk", "FR_upper"]
+    assert from_dict(LLCEnvConfig, data) == LLCEnvConfig()
+    data["terminations"]["no_such_field"] = 1
+    with pytest.raises(PakeError, match="unknown key"):
+        from_dict(LLCEnvConfig, data)

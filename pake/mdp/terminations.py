@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -14,6 +15,7 @@ from pake.mdp.context import StepContext
 @dataclass
 class TerminationConfig:
     # Which links' ground contact is a fall is a robot fact: the spec's ``joints.fall_contact``.
+    REMOVED_FIELDS: ClassVar[tuple[str, ...]] = ("fall_contact_links",)
     min_height: float = 0.18  # m
     max_tilt: float = 1.0  # rad between the base z axis and the world z axis
 
