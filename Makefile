@@ -14,10 +14,15 @@ WORKERS ?= 2
 VENV := .venv
 BIN := $(VENV)/bin
 PAKE := $(BIN)/pake
-STAMPS := $(ARTIFACTS)/.stamps/$(PROFILE)
+# ARTIFACTS may contain spaces: target names escape them (make splits names at spaces), recipes
+# quote the plain path (STAMP_DIR, "$@").
+empty :=
+space := $(empty) $(empty)
+STAMP_DIR := $(ARTIFACTS)/.stamps/$(PROFILE)
+STAMPS := $(subst $(space),\$(space),$(STAMP_DIR))
 ROBOT := $(wildcard robot_description/*.toml robot_description/*.urdf)
 CORE := $(shell find pake pake_cli stages -name '*.py' 2>/dev/null)
-STAGE := --profile $(PROFILE) --artifacts-dir $(ARTIFACTS)
+STAGE := --profile $(PROFILE) --artifacts-dir "$(ARTIFACTS)"
 
 .PHONY: all dataset knf llc hlc report test test-slow lint bench venv clean-venv
 
@@ -35,28 +40,29 @@ $(BIN)/.installed: pyproject.toml
 # ---- stages -------------------------------------------------------------------------------
 dataset: $(STAMPS)/dataset
 $(STAMPS)/dataset: $(BIN)/.installed $(ROBOT) $(CORE)
-	$(PAKE) gen-dataset $(STAGE) --workers $(WORKERS) --stamp $@
+	$(PAKE) gen-dataset $(STAGE) --workers $(WORKERS) --stamp "$@"
 
 # The KNF reads the dataset by the id in its stamp. A KNF shipped in artifacts/pretrained/ with
 # the same id counts as built; --resume continues a shipped or earlier shorter run of the config.
 knf: $(STAMPS)/knf
 $(STAMPS)/knf: $(STAMPS)/dataset $(CORE)
-	$(PAKE) train-knf $(STAGE) --dataset $$(cat $(STAMPS)/dataset) --resume --stamp $@
+	$(PAKE) train-knf $(STAGE) --dataset "$$(cat "$(STAMP_DIR)/dataset")" --resume --stamp "$@"
 
 # The LLC trains for hours at the local profile, in legs (LEGS in stages/train_llc.py);
 # --resume continues an interrupted run, shipped legs count as built.
 llc: $(STAMPS)/llc
 $(STAMPS)/llc: $(BIN)/.installed $(ROBOT) $(CORE)
-	$(PAKE) train-llc $(STAGE) --resume --stamp $@
+	$(PAKE) train-llc $(STAGE) --resume --stamp "$@"
 
 hlc: $(STAMPS)/hlc
 $(STAMPS)/hlc: $(STAMPS)/knf $(STAMPS)/llc $(CORE)
-	$(PAKE) train-hlc $(STAGE) --knf $$(cat $(STAMPS)/knf) --llc $$(cat $(STAMPS)/llc) --resume --stamp $@
+	$(PAKE) train-hlc $(STAGE) --knf "$$(cat "$(STAMP_DIR)/knf")" --llc "$$(cat "$(STAMP_DIR)/llc")" --resume \
+		--stamp "$@"
 
 # Table I, violin plots, feasible workspace and report.md (an artifact of kind "report").
 report: $(STAMPS)/report
 $(STAMPS)/report: $(STAMPS)/hlc $(CORE)
-	$(PAKE) evaluate $(STAGE) --hlc $$(cat $(STAMPS)/hlc) --stamp $@
+	$(PAKE) evaluate $(STAGE) --hlc "$$(cat "$(STAMP_DIR)/hlc")" --stamp "$@"
 
 # ---- checks -------------------------------------------------------------------------------
 lint: $(BIN)/.installed

@@ -7,6 +7,10 @@ with :func:`added_field`: at its default it is left out of the id, so those arti
 training, shipped) keep their ids, while any other value makes a new one. A field that left the
 config (say, a robot fact that moved into the robot spec) is named in its class's
 ``REMOVED_FIELDS``: older artifacts that still carry it load, and the value is ignored.
+
+Values are checked by range before any work starts: a nested config class checks itself in
+``validate(key)`` (``key``: its dotted place, e.g. ``ppo`` or ``env.llc``), a stage's config in
+``validate()``, and every config's ``seed`` is a seed (:func:`check_seed`).
 """
 
 from __future__ import annotations
@@ -20,6 +24,9 @@ from typing import Any, TypeVar
 from pake.errors import PakeError
 
 PROFILES = ("smoke", "local", "paper")
+# Seeds are non-negative (numpy and torch refuse others) and stay below 2^32, so that the seeds
+# derived from them (seed · 10^6 + episode and the like) stay within 64 bits.
+MAX_SEED = 2**32 - 1
 T = TypeVar("T")
 
 
@@ -126,10 +133,35 @@ def resolve(cls: type[T], profiles: dict[str, dict[str, Any]], profile: str, ove
             raise PakeError(f"--set {item!r}: expected key=value")
         key, text = item.split("=", 1)
         set_key(cfg, key.strip(), _parse_literal(text.strip()))
+    validate_tree(cfg)
+    return cfg
+
+
+def check_seed(value: Any, what: str) -> None:
+    """A seed is an integer in [0, MAX_SEED]; ``what`` names it as given (``--seed -1``)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_SEED:
+        raise PakeError(f"{what}: expected a seed, an integer in [0, {MAX_SEED}]")
+
+
+def validate_tree(cfg: Any) -> None:
+    """Range checks of a resolved config: its ``seed``, each nested class's ``validate(key)``
+    (innermost first), then the class's own ``validate()``."""
+    if "seed" in _fields(cfg):
+        check_seed(cfg.seed, f"seed={cfg.seed}")
+    _validate_nested(cfg, "")
     validate = getattr(cfg, "validate", None)
     if callable(validate):
         validate()
-    return cfg
+
+
+def _validate_nested(obj: Any, prefix: str) -> None:
+    for name in _fields(obj):
+        value = getattr(obj, name)
+        if dataclasses.is_dataclass(value):
+            _validate_nested(value, f"{prefix}{name}.")
+            validate = getattr(value, "validate", None)
+            if callable(validate):
+                validate(f"{prefix}{name}")
 
 
 ADDED = "pake_added"  # field metadata key set by added_field

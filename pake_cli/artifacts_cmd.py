@@ -19,11 +19,12 @@ app.add_typer(artifacts_app, name="artifacts")
 
 @artifacts_app.command("list")
 def artifacts_list(artifacts_dir: o.ArtifactsDir = None) -> None:
-    """All complete artifacts under the artifact root."""
+    """All complete artifacts under the artifact root; exit 1 if a manifest cannot be read."""
     from pake.artifacts import ArtifactStore
 
     store = ArtifactStore(o.artifacts_root(artifacts_dir))
     arts = store.list()
+    unreadable = store.unreadable()
     table = Table(title=f"artifacts in {store.root}")
     for col in ("kind", "id", "created", "code", "files", "size [MB]", "inputs"):
         # kind and id are what users copy into other commands: never elide them on narrow output.
@@ -34,9 +35,17 @@ def artifacts_list(artifacts_dir: o.ArtifactsDir = None) -> None:
         size = sum(f["size"] for f in m["files"].values()) / 1e6
         inputs = ", ".join(f"{k}={v['id']}" for k, v in m["inputs"].items())
         table.add_row(
-            a.kind, a.id, m["created"], m.get("code_version", "?"), str(len(m["files"])), f"{size:,.1f}", inputs
+            a.kind,
+            a.id,
+            m.get("created", "?"),
+            m.get("code_version", "?"),
+            str(len(m["files"])),
+            f"{size:,.1f}",
+            inputs,
         )
     out.print(table)
+    if unreadable:  # listed as what they are: not artifacts, and not to be passed over in silence
+        raise PakeError(f"{len(unreadable)} manifest(s) under {store.root} cannot be read: {'; '.join(unreadable)}")
 
 
 @artifacts_app.command("show")
@@ -73,7 +82,9 @@ def artifacts_verify(
     ref: Annotated[Optional[str], typer.Argument(help="Artifact id, kind/id or path [default: all].")] = None,
     artifacts_dir: o.ArtifactsDir = None,
 ) -> None:
-    """Recompute every file hash; exit 1 if any artifact is incomplete or corrupted."""
+    """Recompute every file hash and check each manifest against its own hash and its id; exit 1
+    if any artifact is incomplete, corrupted or edited. A manifest written before manifests were
+    hashed passes with a warning (its metrics cannot be checked)."""
     from pake.artifacts import ArtifactStore
     from pake.artifacts.store import Artifact, read_manifest
 
@@ -94,7 +105,8 @@ def artifacts_verify(
             bad.append(f"{a.path} ({'; '.join(problems[:3])})")
             err.print(f"[red]FAIL[/] {a.kind}/{a.id}: {escape('; '.join(problems[:5]))}", soft_wrap=True)
         else:
-            out.print(f"[green]ok[/]   {a.kind}/{a.id} ({len(a.manifest['files'])} files)")
+            note = "".join(f"; [yellow]warning[/]: {escape(w)}" for w in a.warnings())
+            out.print(f"[green]ok[/]   {a.kind}/{a.id} ({len(a.manifest['files'])} files{note})")
     if not total:
         out.print(f"no artifacts under {store.root}")
     if bad:  # the one error line names what failed, so `... 2>&1 | tail -1` is enough to act on

@@ -38,6 +38,7 @@ def gen_dataset(
     """
     from stages import gen_dataset as stage
 
+    o.check_stamp(stamp)
     art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), workers=workers, shard=shard)
     if art is not None:
         o.write_stamp(stamp, art.id)
@@ -55,10 +56,16 @@ def dataset_inspect(
     """Per-column statistics and EE workspace bounds; writes histogram and EE-scatter PNGs."""
     from pake.artifacts import ArtifactStore
     from pake.dataset.inspect import inspect_dataset
+    from pake.errors import PakeError
+    from pake.output_paths import check_writable_dir
 
+    if max_points <= 0:
+        raise PakeError(f"--max-points {max_points}: expected a positive number of rows")
     store = ArtifactStore(o.artifacts_root(artifacts_dir))
+    # It reads a sample of rows only: the cheap check (manifest, file list and sizes), no hashing.
     art = store.load(ref, "dataset", deep=False)
-    out_dir = out_dir or store.root / "reports" / art.id
+    out_dir = out_dir or store.report_dir(art.id)
+    check_writable_dir(out_dir, "--out")
     table, files = inspect_dataset(art, out_dir, max_points=max_points)
     out.print(table)
     for f in files:
@@ -69,11 +76,12 @@ def dataset_inspect(
 def bench_fk(
     as_json: Annotated[bool, typer.Option("--json", help="Print exactly one JSON object on stdout.")] = False,
     batch: Annotated[int, typer.Option(help="FK batch size for both implementations.")] = 16_384,
-    e2e_pairs: Annotated[int, typer.Option(help="Pairs in the end-to-end gen-dataset run.")] = 20_000_000,
+    e2e_pairs: Annotated[int, typer.Option(help="Pairs in each end-to-end gen-dataset run.")] = 20_000_000,
     workers: Annotated[int, typer.Option(help="Worker processes for the end-to-end run.")] = 2,
     seconds: Annotated[float, typer.Option(help="Minimum timing window per measurement [s].")] = 2.0,
 ) -> None:
-    """Our FK vs pytorch-kinematics on the same chain and batch, and gen-dataset end to end."""
+    """Our FK vs pytorch-kinematics on the same chain and batch, the arm–body collision check beside the FK,
+    and gen-dataset end to end with and without rejecting arm–body collisions (two runs of --e2e-pairs)."""
     from pake.bench.fk import bench_fk as run_bench
     from pake.bench.report import emit
 

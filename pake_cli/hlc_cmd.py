@@ -30,6 +30,7 @@ def train_hlc(
     """
     from stages import train_hlc as stage
 
+    o.check_stamp(stamp)
     art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), knf, llc, resume=resume)
     o.write_stamp(stamp, art.id)
 
@@ -51,6 +52,7 @@ def evaluate(
     """
     from stages import evaluate as stage
 
+    o.check_stamp(stamp)
     art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), hlc)
     o.write_stamp(stamp, art.id)
     if as_json:
@@ -64,7 +66,8 @@ def evaluate(
 def bench_hlc(
     as_json: Annotated[bool, typer.Option("--json", help="Print exactly one JSON object on stdout.")] = False,
     knf: Annotated[
-        Optional[str], typer.Option("--knf", help="knf artifact or knf.pt [default: an untrained local-profile flow].")
+        Optional[str],
+        typer.Option("--knf", help="knf artifact or knf.safetensors file [default: an untrained local-profile flow]."),
     ] = None,
     llc: Annotated[
         Optional[str], typer.Option("--llc", help="llc artifact [default: an untrained local-profile policy].")

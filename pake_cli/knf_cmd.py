@@ -45,8 +45,12 @@ def train_knf(
 
     Sizes: smoke (seconds), local (this 2-core CPU, see README), paper (12 × 1024, IKFlow's schedule).
     """
+    from pake.errors import PakeError
     from stages import train_knf as stage
 
+    if threads is not None and threads < 1:
+        raise PakeError(f"--threads {threads}: expected at least 1 torch thread")
+    o.check_stamp(stamp)
     art = stage.run(
         o.stage_options(profile, artifacts_dir, seed, set_, force), dataset, resume, resume_from, threads, device
     )
@@ -55,7 +59,7 @@ def train_knf(
 
 @app.command("eval-knf")
 def eval_knf(
-    knf: Annotated[str, typer.Option("--knf", help="knf artifact id or path, or a knf.pt file.")],
+    knf: Annotated[str, typer.Option("--knf", help="knf artifact id or path, or a knf.safetensors file.")],
     profile: o.Profile = "local",
     artifacts_dir: o.ArtifactsDir = None,
     seed: o.Seed = None,
@@ -72,9 +76,12 @@ def eval_knf(
     """
     import json
 
+    from pake.output_paths import check_writable_dir
     from pake_cli.app import out
     from stages import eval_knf as stage
 
+    if out_dir is not None:
+        check_writable_dir(out_dir, "--out")
     opts = o.stage_options(profile, artifacts_dir, seed, set_, False)
     result, where = stage.run(opts, knf, out_dir)
     if as_json:
@@ -97,7 +104,7 @@ def stage_table(result: dict):
     table = Table(title=f"eval-knf {result['knf']}  ({result['protocol']['poses']} poses × "
                   f"{result['protocol']['samples_per_pose']} samples)")  # fmt: skip
     cols = ("latent", "variant", "pos mean / median / p90 [mm]", "rot mean / median / p90 [deg]",
-            "outside limits [%]", "diversity torso / arm", "ms / 1000")  # fmt: skip
+            "outside limits [%]", "arm in body [%]", "diversity torso / arm", "ms / 1000")  # fmt: skip
     for c in cols:
         table.add_column(c, justify="left" if c in ("latent", "variant") else "right")
     for name, entry in result["modes"].items():
@@ -110,6 +117,7 @@ def stage_table(result: dict):
                 " / ".join(f"{p[k]:.3g}" for k in ("mean", "median", "p90")),
                 " / ".join(f"{r[k]:.3g}" for k in ("mean", "median", "p90")),
                 f"{e['outside_limits_pct']:.2f}",
+                f"{e['self_collision_pct']:.2f}",
                 f"{d['torso']:.3f} / {d['arm']:.3f}",
                 f"{e['ms_per_1000']:.1f}",
             )
@@ -118,7 +126,7 @@ def stage_table(result: dict):
 
 @app.command("sample-knf")
 def sample_knf(
-    knf: Annotated[str, typer.Option("--knf", help="knf artifact id or path, or a knf.pt file.")],
+    knf: Annotated[str, typer.Option("--knf", help="knf artifact id or path, or a knf.safetensors file.")],
     poses: Annotated[Path, typer.Option("--poses", help="(M, 7) .npy of (x, y, z, qw, qx, qy, qz) in H.")],
     n: Annotated[int, typer.Option("--n", help="Samples per pose.")] = 10,
     out_path: Annotated[Path, typer.Option("--out", help="Output .npy: (M, n, 9) float32 partial references.")] = Path(
@@ -134,12 +142,16 @@ def sample_knf(
     artifacts_dir: o.ArtifactsDir = None,
 ) -> None:
     """Partial references for given EE poses: (M, 7) poses → (M, n, 9) in the DESIGN.md order."""
+    import math
+
     import numpy as np
     import torch
 
+    from pake.config import check_seed
     from pake.errors import PakeError
     from pake.knf import Knf, check_poses
     from pake.knf.decode import DEFAULT_SCALE
+    from pake.output_paths import check_writable_file
     from pake_cli.app import out
 
     if latent not in DEFAULT_SCALE:
@@ -148,12 +160,17 @@ def sample_knf(
         raise PakeError(f"--n {n}: expected a positive number of samples")
     if refine < 0:
         raise PakeError(f"--refine {refine}: expected >= 0")
+    if scale is not None and not (math.isfinite(scale) and scale >= 0):
+        raise PakeError(f"--scale {scale}: expected a finite latent scale >= 0")
+    check_seed(seed, f"--seed {seed}")
+    check_writable_file(out_path, "--out")
     try:
         arr = np.load(poses, allow_pickle=False)
     except (OSError, ValueError) as exc:
         raise PakeError(f"--poses {poses}: cannot read a .npy array ({exc})") from None
     target = check_poses(arr, f"--poses {poses}")
-    model = Knf.load(knf, o.artifacts_root(artifacts_dir))
+    root = o.artifacts_root(artifacts_dir)
+    model = Knf.load(knf, root)  # a bare model file inside an artifact is checked with that artifact
     torch.set_num_threads(2)
     gen = torch.Generator().manual_seed(seed)
     refs = model.sample(target.float(), n, latent=latent, scale=scale, clamp=clamp, refine=refine, generator=gen)
@@ -166,7 +183,8 @@ def sample_knf(
 def bench_knf(
     as_json: Annotated[bool, typer.Option("--json", help="Print exactly one JSON object on stdout.")] = False,
     knf: Annotated[
-        Optional[str], typer.Option("--knf", help="knf artifact or knf.pt [default: an untrained local-profile flow].")
+        Optional[str],
+        typer.Option("--knf", help="knf artifact or knf.safetensors file [default: an untrained local-profile flow]."),
     ] = None,
     artifacts_dir: o.ArtifactsDir = None,
     seconds: Annotated[float, typer.Option(help="Timing window per measurement [s].")] = 3.0,

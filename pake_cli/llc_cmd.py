@@ -7,6 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from pake.config import check_seed
 from pake.errors import PakeError
 from pake.robot.spec import DEFAULT_SPEC
 from pake_cli import options as o
@@ -46,6 +47,7 @@ def train_llc(
     """
     from stages import train_llc as stage
 
+    o.check_stamp(stamp)
     art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), resume=resume, init_from=init_from)
     o.write_stamp(stamp, art.id)
 
@@ -182,6 +184,8 @@ def render(
 
     if (llc is None) == (hlc is None):
         raise PakeError("render: give exactly one of --llc or --hlc")
+    if seed is not None:
+        check_seed(seed, f"--seed {seed}")
     store = ArtifactStore(o.artifacts_root(artifacts_dir))
     if hlc is not None:
         path = render_hlc(hlc, store, robot, out_file, seconds, fps, seed or 0)
@@ -210,6 +214,8 @@ def play(
 
     if not gui:
         raise PakeError("play: pass --gui (a window is needed); for a headless video use `pake render`")
+    if seed is not None:
+        check_seed(seed, f"--seed {seed}")
     store = ArtifactStore(o.artifacts_root(artifacts_dir))
     play_llc(llc, store, robot, seed or 0, _command(vx, vy, wz, h, roll, pitch))
 
@@ -222,11 +228,15 @@ def learning_curve(
 ) -> None:
     """Plot reward, tracking errors, fall rate and λ_c against env steps from a run's learning curve."""
     from pake.artifacts import ArtifactStore
+    from pake.output_paths import check_writable_dir
     from pake.rl.curves import plot_run
 
     path = Path(run)
     if not path.is_dir():
-        path = ArtifactStore(o.artifacts_root(artifacts_dir)).resolve(run)
-        out_dir = out_dir or ArtifactStore(o.artifacts_root(artifacts_dir)).root / "reports" / path.name
+        store = ArtifactStore(o.artifacts_root(artifacts_dir))
+        path = store.resolve(run)
+        out_dir = out_dir or store.report_dir(path.name)
+    if out_dir is not None:
+        check_writable_dir(out_dir, "--out")
     for f in plot_run(path, out_dir):
         out.print(f"wrote {f}", soft_wrap=True)

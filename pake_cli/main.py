@@ -6,6 +6,7 @@ Errors in input are reported on one line with a non-zero exit.
 
 from __future__ import annotations
 
+import errno
 import sys
 
 from pake.errors import PakeError
@@ -14,12 +15,14 @@ from pake_cli.app import app, err
 
 
 def main() -> None:
-    """Console entry point: PakeError → one line on stderr, exit 1; Ctrl-C → a resume hint, exit 130."""
+    """Console entry point: PakeError or a refused file operation → one line on stderr, exit 1;
+    Ctrl-C → a resume hint, exit 130."""
     try:
         app()
     except PakeError as exc:
-        err.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
-        sys.exit(1)
+        _error(str(exc))
+    except OSError as exc:  # the file system refused (disk full, permissions): one line naming the file
+        _error(describe_os_error(exc))
     except KeyboardInterrupt:
         _interrupted()
         sys.exit(130)
@@ -27,6 +30,18 @@ def main() -> None:
         if exc.code == 130:  # typer turns Ctrl-C inside a command into a silent exit 130
             _interrupted()
         raise
+
+
+def describe_os_error(exc: OSError) -> str:
+    """``<file>: <reason>`` of a failed file operation (a worker's too: it re-raises here)."""
+    where = exc.filename if exc.filename is not None else "a file operation"
+    hint = " (disk full: free space, then rerun the command to resume)" if exc.errno == errno.ENOSPC else ""
+    return f"{where}: {exc.strerror or exc}{hint}"
+
+
+def _error(message: str) -> None:
+    err.print(f"error: {' '.join(message.splitlines())}", markup=False, highlight=False, soft_wrap=True)
+    sys.exit(1)
 
 
 def _interrupted() -> None:

@@ -8,6 +8,8 @@ from typing import Annotated, Optional
 
 import typer
 
+from pake.errors import PakeError
+from pake.output_paths import check_writable_file
 from stages.common import StageOptions
 
 Profile = Annotated[
@@ -49,11 +51,20 @@ def stage_options(
     )
 
 
+def check_stamp(stamp: Optional[Path]) -> None:
+    """Refuse an unwritable ``--stamp`` before the stage runs, not after hours of work."""
+    if stamp is not None:
+        check_writable_file(stamp, "--stamp")
+
+
 def write_stamp(stamp: Optional[Path], art_id: str) -> None:
     """Atomically write the id, so make sees a stamp only for a finished artifact."""
     if stamp is None:
         return
-    stamp.parent.mkdir(parents=True, exist_ok=True)
     tmp = stamp.with_name(stamp.name + ".tmp")
-    tmp.write_text(art_id + "\n")
-    tmp.rename(stamp)
+    try:
+        stamp.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(art_id + "\n")
+        tmp.rename(stamp)
+    except OSError as exc:
+        raise PakeError(f"--stamp {stamp}: cannot write ({exc.strerror})") from None

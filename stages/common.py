@@ -18,7 +18,7 @@ from rich.table import Table
 
 from pake.artifacts import Artifact, ArtifactBuilder, ArtifactStore, artifact_id
 from pake.artifacts.store import MANIFEST, read_manifest
-from pake.config import id_dict, resolve, to_dict
+from pake.config import check_seed, id_dict, resolve, to_dict
 from pake.errors import PakeError
 from pake.robot import RobotSpec, load_spec
 from pake.robot.spec import REPO_ROOT
@@ -39,8 +39,10 @@ class StageOptions:
 
 
 def resolve_config(cls: type, profiles: dict, opts: StageOptions) -> Any:
+    """The stage's config: profile, ``--seed`` and ``--set``, range-checked before any work."""
     overrides = list(opts.overrides)
     if opts.seed is not None:
+        check_seed(opts.seed, f"--seed {opts.seed}")
         overrides.insert(0, f"seed={opts.seed}")
     return resolve(cls, profiles, opts.profile, overrides)
 
@@ -105,8 +107,16 @@ class StageRun:
         self.t0 = time.perf_counter()
 
     def existing(self) -> Artifact | None:
-        """The finished artifact if it is already built and ``--force`` was not given."""
-        return None if self.opts.force else self.store.find(self.kind, self.id)
+        """The finished artifact if it is already built and ``--force`` was not given. Checked
+        cheaply (its manifest, file list and sizes; pake/artifacts/store.py): one found damaged
+        is refused with one line rather than taken as up to date."""
+        path = self.store.path(self.kind, self.id)
+        if self.opts.force or not (path / MANIFEST).is_file():
+            return None
+        try:
+            return self.store.check(path, self.kind, self.robot_hash, deep=False)
+        except PakeError as exc:
+            raise PakeError(f"{exc}; --force rebuilds it") from None
 
     def begin(self, fresh: bool | None = None) -> ArtifactBuilder:
         """Open the partial directory; ``fresh`` (default: ``--force``) discards earlier work."""
@@ -163,14 +173,21 @@ class StageRun:
                     continue
                 if head.get("kind") != self.kind or head.get("id") != self.id:
                     continue
-                ArtifactStore(d.parent).load(str(manifest.parent), self.kind, robot_hash=self.robot_hash)
+                # Checked where it is (a damaged one names its shipped path), then the copy in full:
+                # what is installed is what was verified.
+                self.store.check(manifest.parent, self.kind, self.robot_hash, deep=False)
                 dest = self.store.path(self.kind, self.id)
                 tmp = dest.parent / f".install-{self.id}"
                 shutil.rmtree(tmp, ignore_errors=True)
-                shutil.copytree(manifest.parent, tmp)
+                shutil.copytree(manifest.parent, tmp, symlinks=True)
+                try:
+                    self.store.check(tmp, self.kind, self.robot_hash, deep=True)
+                except PakeError as exc:
+                    shutil.rmtree(tmp, ignore_errors=True)
+                    raise PakeError(f"shipped {self.kind} {manifest.parent}: {exc}") from None
                 os.replace(tmp, dest)
                 self.console.print(f"installed the shipped {self.kind} {self.id} from {manifest.parent}")
-                return self.store.load(self.id, self.kind, robot_hash=self.robot_hash, deep=False)
+                return self.store.check(dest, self.kind, self.robot_hash, deep=False)
         return None
 
     def shipped_partial(self) -> Path | None:

@@ -4,8 +4,9 @@ Held-out poses are FK images of fresh uniform references (a seed stream no datas
 training data. For each latent mode — z = 0 (the paper's (−)HLC ablation), Gaussian × 0.75
 (IKFlow's evaluation scale) and 0.7·tanh(N(0, I)) (paper Eq. 1 with a Gaussian action) — it
 reports FK position / rotation errors, the share of solutions outside the limits before
-clamping, diversity per block and the time per 1000 solutions, each without and with
-refinement. Writes ``eval_knf.json`` and PNGs; not an artifact (like ``dataset inspect``).
+clamping, the share whose arm intersects the body (the check gen-dataset rejects by), diversity
+per block and the time per 1000 solutions, each without and with refinement. Writes
+``eval_knf.json`` and PNGs; not an artifact (like ``dataset inspect``).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import torch
 from pake.artifacts import ArtifactStore
 from pake.dataset.sampling import chunk_seed, sample_uniform
 from pake.errors import PakeError
+from pake.kinematics.self_collision import ArmBodyCollision
 from pake.knf import metrics as M
 from pake.knf import plots
 from pake.knf.decode import Knf, draw_latent
@@ -111,6 +113,7 @@ def evaluate(knf: Knf, cfg: EvalKnfConfig, out_dir: Path, name: str) -> dict:
     rep = poses.repeat_interleave(cfg.n_samples, dim=0)
     blocks = {"torso": slice(0, 3), "arm": slice(3, knf.ref_dim)}
     low, high = knf.low, knf.high
+    collides = ArmBodyCollision.from_spec(knf.spec).check_reference
     result: dict = {
         "knf": name,
         "protocol": {
@@ -121,6 +124,8 @@ def evaluate(knf: Knf, cfg: EvalKnfConfig, out_dir: Path, name: str) -> dict:
             "seed": cfg.seed,
             "errors": "position ‖p − p*‖ [mm], geodesic rotation angle [deg], FK in float64",
             "diversity": "mean pairwise distance of a pose's solutions, in normalised units ([-1, 1] per coordinate)",
+            "self_collision": "share of solutions whose arm intersects the body (spec [self_collision] pairs, legs "
+            "at nominal), by the check gen-dataset rejects with",
             "timing": f"best of {cfg.timing_repeats} calls of {cfg.timing_poses} poses × {cfg.n_samples} solutions, "
             f"{cfg.threads} thread(s), float32",
         },
@@ -145,6 +150,7 @@ def evaluate(knf: Knf, cfg: EvalKnfConfig, out_dir: Path, name: str) -> dict:
                 "pos_mm": M.stats(pos),
                 "rot_deg": M.stats(rot),
                 "outside_limits_pct": 100 * M.outside_limits(raw if k == 0 else q, low, high),
+                "self_collision_pct": 100 * float(collides(q).double().mean()),
                 "diversity": M.diversity(qn, blocks),
                 "ms_per_1000": _time_per_1000(
                     lambda k=k, z_t=z_t: knf.decode(z_t, t_poses, refine=k), n_t, cfg.timing_repeats

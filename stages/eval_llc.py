@@ -11,23 +11,23 @@ from __future__ import annotations
 
 import csv
 import json
-import multiprocessing as mp
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from pake.artifacts import ArtifactStore
-from pake.config import from_dict
+from pake.config import check_seed, from_dict
 from pake.errors import PakeError
 from pake.eval.metrics import summarize as stats
 from pake.llc.commands_file import load_commands
 from pake.llc.env import ERROR_NAMES, LLCEnv, LLCEnvConfig
 from pake.mdp.commands import Commands, CommandSampler
 from pake.mdp.curriculum import progress
+from pake.output_paths import check_writable_dir
 from pake.rl.frozen import FrozenPolicy
 from pake.robot import load_spec
+from pake.workers import worker_pool
 from stages.common import note_other_robot
 
 ERRORS = ERROR_NAMES
@@ -126,12 +126,20 @@ def evaluate(
     over the whole arm range (whatever the LLC was trained with, so that LLCs compare)."""
     if episodes <= 0:
         raise PakeError(f"--episodes {episodes}: expected a positive number")
+    if workers < 1:
+        raise PakeError(f"--workers {workers}: expected at least 1 worker process")
+    check_seed(seed, f"--seed {seed}")
+    if out_dir is not None:
+        check_writable_dir(out_dir, "--out")  # before the LLC is hashed and the episodes run
     if not 0.0 <= arm_uniform_prob <= 1.0:
         raise PakeError(f"--arm-uniform-prob {arm_uniform_prob}: expected a share in [0, 1]")
     spec = load_spec(robot)
     llc = store.load(llc_ref, "llc")  # id or path, its files hash-checked
     note_other_robot(console, llc, spec, "llc")
     llc_id, llc_dir = llc.id, llc.path
+    if out_dir is None:
+        out_dir = store.report_dir(f"eval-llc-{llc_id}")
+        check_writable_dir(out_dir, "--artifacts-dir")
     env_cfg = from_dict(LLCEnvConfig, llc.config["env"], source=f"llc {llc_dir} config:")
     if not env_cfg.curriculum.initial <= curriculum <= 1.0:
         raise PakeError(f"--curriculum {curriculum}: expected λ_c in [{env_cfg.curriculum.initial}, 1]")
@@ -151,8 +159,7 @@ def evaluate(
     if len(jobs) == 1:
         results = [_run_episodes(jobs[0])]
     else:
-        ctx = mp.get_context("fork" if sys.platform == "linux" else "spawn")
-        with ctx.Pool(len(jobs)) as pool:
+        with worker_pool(len(jobs)) as pool:  # Ctrl-C: one line from the parent, the workers end with it
             results = pool.map(_run_episodes, jobs)
     records = sorted((r for group in results for r in group), key=lambda r: r["episode"])
     trace = next(r.pop("trace") for r in records if "trace" in r)
@@ -169,7 +176,6 @@ def evaluate(
         "arm_contact_rate": float(np.mean([r["arm_contact"] for r in records])),
         "power_w": stats(np.array([r["power"] for r in records], float)),
     }
-    out_dir = out_dir or store.root / "reports" / f"eval-llc-{llc_id}"
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "eval_llc.json").write_text(json.dumps(summary, indent=2) + "\n")
     with open(out_dir / "episodes.csv", "w", newline="") as f:

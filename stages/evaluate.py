@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import csv
 import json
-import multiprocessing as mp
-import sys
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pake import ranges
 from pake.artifacts import Artifact, ArtifactStore
 from pake.config import from_dict
 from pake.errors import PakeError
@@ -29,6 +28,7 @@ from pake.hlc.bezier import RationalBezier, uniform_references
 from pake.hlc.env import HLCEnvConfig, sample_velocity
 from pake.kinematics import PartialChain
 from pake.robot import DEFAULT_SPEC, load_spec
+from pake.workers import worker_pool
 from stages.common import StageOptions, StageRun, resolve_config, summary_table
 
 KIND = "report"
@@ -57,6 +57,10 @@ class EvaluateConfig:
             raise PakeError(f"methods={list(self.methods)}: unknown {unknown}; known: {list(METHODS)}")
         if self.episodes <= 0:
             raise PakeError(f"episodes={self.episodes}: expected a positive number")
+        ranges.positive("episode_s", self.episode_s)
+        ranges.between("settle_s", self.settle_s, 0.0, self.episode_s, high_open=True)
+        ranges.at_least("workers", self.workers, 1)
+        ranges.at_least("lockstep", self.lockstep, 1)
 
 
 PROFILES = {"smoke": {"episodes": 4, "episode_s": 1.0, "settle_s": 0.3}, "local": {}, "paper": {"episodes": 4000}}
@@ -141,10 +145,7 @@ def run(opts: StageOptions, hlc_ref: str) -> Artifact:
     spec = load_spec(cfg.robot)
     store = ArtifactStore(opts.artifacts_dir)
     hlc = store.load(hlc_ref, "hlc", robot_hash=spec.hash)
-    knf_id = hlc.manifest["inputs"].get("knf", {}).get("id")
-    if knf_id is None:
-        raise PakeError(f"artifact {hlc.path}: records no knf input")
-    knf = store.load(knf_id, "knf", robot_hash=spec.kinematic_hash)
+    knf = store.load_input(hlc, "knf", "knf", robot_hash=spec.kinematic_hash)  # the very KNF it was trained on
     # The system is evaluated with the env it was trained in; only the episode timing is ours.
     env = from_dict(HLCEnvConfig, hlc.config["env"], source=f"hlc {hlc.path} config:")
     env.llc.episode_s, env.llc.settle_s = cfg.episode_s, cfg.settle_s
@@ -156,7 +157,6 @@ def run(opts: StageOptions, hlc_ref: str) -> Artifact:
     inputs = MethodInputs(spec, env, str(knf.path), str(store.root), hlc.path)
     episodes = episode_specs(cfg, spec, env)
     records: list[dict] = []
-    ctx = mp.get_context("fork" if sys.platform == "linux" else "spawn")
     for name in cfg.methods:
         stage.log(f"{name}: {cfg.episodes} episodes of {cfg.episode_s:.0f} s on {cfg.workers} worker(s)")
         shares = [episodes[w :: cfg.workers] for w in range(cfg.workers)]
@@ -164,7 +164,7 @@ def run(opts: StageOptions, hlc_ref: str) -> Artifact:
         if len(jobs) == 1:
             done = _run(jobs[0])
         else:
-            with ctx.Pool(len(jobs)) as pool:
+            with worker_pool(len(jobs)) as pool:  # Ctrl-C: one line from the parent, the workers end with it
                 done = [r for group in pool.map(_run, jobs) for r in group]
         records += sorted(done, key=lambda r: r["episode"])
     table = build_table(records, cfg.methods, spec)

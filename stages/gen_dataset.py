@@ -1,9 +1,11 @@
 """``pake gen-dataset``: the partial kinematic dataset (paper Sec. III-B.1).
 
 Uniform partial references q ∈ R^9 within the spec's ranges and their EE poses in the heading
-frame, by batched FK, written shard by shard into a zarr v3 store. Shards are seeded on their
-own, produced by a pool of worker processes (or one part of a cluster split with ``--shard i/n``),
-and marked complete one by one, so an interrupted run resumes where it stopped.
+frame, by batched FK, written shard by shard into a zarr v3 store. References whose arm passes
+through the body (the spec's [self_collision] pairs, legs at nominal) are rejected and replaced
+by further draws of the same chunk, so the data holds only possible postures. Shards are seeded
+on their own, produced by a pool of worker processes (or one part of a cluster split with
+``--shard i/n``), and marked complete one by one, so an interrupted run resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -19,10 +21,12 @@ import torch
 
 from pake.artifacts import Artifact
 from pake.dataset import store as ds
-from pake.dataset.sampling import chunk_seed, sample_uniform
+from pake.dataset.sampling import sample_accepted
 from pake.errors import PakeError
 from pake.kinematics import PartialChain
+from pake.kinematics.self_collision import ArmBodyCollision
 from pake.robot import DEFAULT_SPEC, load_spec
+from pake.workers import worker_init
 from stages.common import StageOptions, StageRun, resolve_config, summary_table
 
 KIND = "dataset"
@@ -35,6 +39,7 @@ class DatasetConfig:
     shard_size: int = 1_000_000  # rows per shard = per zarr chunk; the unit of work and resume
     fk_batch: int = 16_384  # rows per FK call: small enough to stay in cache; part of the seeding
     seed: int = 0
+    reject_self_collision: bool = True  # drop references whose arm intersects the body
 
     def validate(self) -> None:
         if self.n_pairs <= 0:
@@ -67,6 +72,13 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
 
 # ---- worker side --------------------------------------------------------------------------
 _CHAIN: dict[str, tuple[PartialChain, torch.Tensor, torch.Tensor]] = {}
+_CHECK: dict[str, ArmBodyCollision] = {}
+
+
+def _pool_worker_init() -> None:
+    """A pool worker: ignores Ctrl-C (the parent reports it in one line) and dies with its parent."""
+    worker_init()
+    _worker_init()
 
 
 def _worker_init() -> None:
@@ -82,23 +94,40 @@ def _chain(robot: str) -> tuple[PartialChain, torch.Tensor, torch.Tensor]:
     return _CHAIN[robot]
 
 
+def _check(robot: str) -> ArmBodyCollision:
+    """The arm–body check of a robot, built once per process (and inherited by forked workers)."""
+    if robot not in _CHECK:
+        _CHECK[robot] = ArmBodyCollision.from_spec(load_spec(robot))
+    return _CHECK[robot]
+
+
+def _no_rejection(q: torch.Tensor) -> torch.Tensor:
+    return torch.zeros(len(q), dtype=torch.bool)
+
+
 def generate_shard(cfg: DatasetConfig, shard: int, rows: int) -> tuple[np.ndarray, np.ndarray, dict]:
     """The (q, pose) arrays of one shard — a pure function of (config, shard index) — and their
-    column statistics."""
+    column statistics, with the counts of the self-collision rejection."""
     chain, low, high = _chain(cfg.robot)
+    reject = _check(cfg.robot).check_reference if cfg.reject_self_collision else _no_rejection
     q = np.empty((rows, len(low)), dtype=np.float32)
     pose = np.empty((rows, 7), dtype=np.float32)
     q_stats, pose_stats = ds.ColumnStats(q.shape[1]), ds.ColumnStats(pose.shape[1])
+    checked = rejected = 0
     with torch.inference_mode():
         for c, start in enumerate(range(0, rows, cfg.fk_batch)):
             n = min(cfg.fk_batch, rows - start)
-            qc = sample_uniform(low, high, n, chunk_seed(cfg.seed, shard, c))
+            qc, n_checked, n_rejected = sample_accepted(low, high, n, cfg.seed, shard, c, reject)
+            checked, rejected = checked + n_checked, rejected + n_rejected
             pc = chain.pose(qc)
             q_stats.update(qc)
             pose_stats.update(pc)
             q[start : start + n] = qc.numpy()
             pose[start : start + n] = pc.numpy()
-    return q, pose, {"q": q_stats.to_dict(), "pose": pose_stats.to_dict()}
+    stats = {"q": q_stats.to_dict(), "pose": pose_stats.to_dict()}
+    if cfg.reject_self_collision:
+        stats[ds.REJECTION_KEY] = {"checked": checked, "rejected": rejected}
+    return q, pose, stats
 
 
 def _make_shard(job: tuple[Path, DatasetConfig, int]) -> tuple[int, dict]:
@@ -132,6 +161,23 @@ def store_attrs(cfg: DatasetConfig, spec) -> dict:
         "ee_link": spec.ee_link,
         "seed": cfg.seed,
         "shard_size": cfg.shard_size,
+        ds.REJECTION_KEY: rejection_attrs(cfg, spec),
+    }
+
+
+def rejection_attrs(cfg: DatasetConfig, spec) -> dict:
+    """What the arm–body rejection removed: the pairs checked, how, and (once done) how many."""
+    if not cfg.reject_self_collision:
+        return {"enabled": False}
+    check = _check(cfg.robot)
+    return {
+        "enabled": True,
+        "pairs": "every (arm link, body link) pair of the robot spec's [self_collision] lists",
+        "arm_links": list(spec.self_collision_arm),
+        "body_links": list(spec.self_collision_body),
+        "legs": "at the spec's nominal angles",
+        "method": "pake.kinematics.self_collision.ArmBodyCollision",
+        "tolerance_m": check.tolerance,
     }
 
 
@@ -150,6 +196,8 @@ def run(opts: StageOptions, workers: int = 1, shard: str | None = None) -> Artif
     if (done := stage.existing()) is not None:
         stage.console.print(f"[green]dataset {stage.id} is up to date[/] ({done.path}); --force rebuilds it")
         return done
+    if cfg.reject_self_collision:
+        _check(cfg.robot)  # a spec without usable [self_collision] shapes fails here, before any work
 
     # --force with --shard redoes only this part's shards: other parts may be running elsewhere.
     builder = stage.begin(fresh=opts.force and part is None)
@@ -177,7 +225,7 @@ def run(opts: StageOptions, workers: int = 1, shard: str | None = None) -> Artif
             results = map(_make_shard, jobs)
             pool = None
         else:
-            pool = _context().Pool(min(workers, len(todo)), initializer=_worker_init)
+            pool = _context().Pool(min(workers, len(todo)), initializer=_pool_worker_init)
             results = pool.imap_unordered(_make_shard, jobs)
         try:
             for s, marker in results:
@@ -202,6 +250,9 @@ def run(opts: StageOptions, workers: int = 1, shard: str | None = None) -> Artif
 
     all_markers = [markers[s] for s in range(plan.n_shards)]
     stats = ds.aggregate_stats(all_markers)
+    rejection = stats.get(ds.REJECTION_KEY, {})
+    share = rejection.get("rejected_share")
+    ds.update_attrs(root, {ds.REJECTION_KEY: {**rejection_attrs(cfg, stage.spec), **rejection}})
     metrics = {
         "n_pairs": cfg.n_pairs,
         "n_shards": plan.n_shards,
@@ -210,6 +261,7 @@ def run(opts: StageOptions, workers: int = 1, shard: str | None = None) -> Artif
         "workers": workers,
         "ee_min": stats["pose"]["min"][:3],
         "ee_max": stats["pose"]["max"][:3],
+        "self_collision_rejected_share": share,
         "stats": stats,
     }
     known = {rel: h for m in all_markers for rel, h in m["files"].items()}
@@ -227,6 +279,9 @@ def run(opts: StageOptions, workers: int = 1, shard: str | None = None) -> Artif
                 "total wall time [s]": stage.elapsed,
                 "throughput [pairs/s]": metrics["pairs_per_s"] or 0.0,
                 "size on disk [MB]": size / 1e6,
+                "rejected: arm in the body [%]": "off"
+                if share is None
+                else f"{100 * share:.2f} ({rejection['rejected']:,} of {rejection['checked']:,} draws)",
                 "EE x range [m]": f"{stats['pose']['min'][0]:.3f} … {stats['pose']['max'][0]:.3f}",
                 "EE y range [m]": f"{stats['pose']['min'][1]:.3f} … {stats['pose']['max'][1]:.3f}",
                 "EE z range [m]": f"{stats['pose']['min'][2]:.3f} … {stats['pose']['max'][2]:.3f}",

@@ -15,6 +15,7 @@ from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
 from pake.mdp.commands import Commands, CommandSampler
 from pake.mdp.frames import rot_z
+from pake.output_paths import check_writable_file
 from pake.rl.frozen import FrozenPolicy
 from pake.robot import load_spec
 from pake.sim.render import overlay
@@ -23,6 +24,7 @@ from pake.sim.render import overlay
 def check_video_path(out: Path) -> None:
     if out.suffix.lower() not in (".gif", ".mp4"):
         raise PakeError(f"--out {out}: expected a .gif or .mp4 file")
+    check_writable_file(out, "--out")
 
 
 def write_video(frames: list[np.ndarray], out: Path, fps: int) -> Path:
@@ -106,7 +108,7 @@ def render_hlc(hlc_ref: str, store: ArtifactStore, robot: str, out: Path, second
     check_video_path(out)
     spec = load_spec(robot)
     hlc = store.load(hlc_ref, "hlc", robot_hash=spec.hash)
-    knf = store.load(hlc.manifest["inputs"]["knf"]["id"], "knf", robot_hash=spec.kinematic_hash)
+    knf = store.load_input(hlc, "knf", "knf", robot_hash=spec.kinematic_hash)
     cfg = from_dict(HLCEnvConfig, hlc.config["env"], source=f"hlc {hlc.path} config:")
     cfg.llc.episode_s = seconds
     env = METHODS["PAKE"].build(MethodInputs(spec, cfg, str(knf.path), str(store.root), hlc.path))

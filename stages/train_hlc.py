@@ -29,9 +29,10 @@ from pake.hlc.env import HLCEnvConfig, SystemEnv
 from pake.llc.env import LLCEnvConfig
 from pake.rl.callbacks import CHECKPOINT_DIR
 from pake.rl.curves import plot_run
-from pake.rl.frozen import NORMALIZER_FILE, POLICY_FILE, FrozenPolicy
+from pake.rl.frozen import FrozenPolicy
+from pake.rl.policy_io import POLICY_FILES, POLICY_JSON, TRAINING_TENSORS, save_policy
 from pake.rl.ppo_config import PPOConfig
-from pake.rl.training import build_model, load_model, make_vec_env, train
+from pake.rl.training import build_model, make_vec_env, resume_model, train
 from pake.robot import DEFAULT_SPEC, load_spec
 from stages.common import StageOptions, StageRun, resolve_config, summary_table
 
@@ -142,12 +143,10 @@ def _state(root: Path) -> dict:
 
 
 def _save_policy(model, venv, directory: Path) -> None:
-    """Policy + normaliser into ``directory``, replaced as a whole (a crash keeps the old pair)."""
+    """Policy + normaliser into ``directory``, replaced as a whole (a crash keeps the old set)."""
     tmp = directory.with_name(directory.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    model.save(tmp / POLICY_FILE)
-    venv.save(str(tmp / NORMALIZER_FILE))
+    save_policy(model, venv, tmp, training=True)
     shutil.rmtree(directory, ignore_errors=True)
     tmp.rename(directory)
 
@@ -170,7 +169,7 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
     if not llc_dir.exists() or not state["done"]:
         shutil.rmtree(llc_dir, ignore_errors=True)
         llc_dir.mkdir()
-        for name in (POLICY_FILE, NORMALIZER_FILE):
+        for name in (*POLICY_FILES, TRAINING_TENSORS):
             shutil.copy2(llc_art.path / name, llc_dir / name)
     torch.set_num_threads(cfg.hlc_ppo.torch_threads)
     env_fn = functools.partial(make_system_env, cfg.robot, cfg.env, str(knf_art.path), str(store.root))
@@ -185,20 +184,18 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
                 p = cfg.hlc_ppo if part == "hlc" else cfg.llc_ppo
                 steps = cfg.hlc_steps if part == "hlc" else cfg.llc_steps
                 seed = cfg.seed + 7919 * phase + (part == "llc")  # fresh episodes every half-phase
-                has_hlc = (hlc_dir / POLICY_FILE).is_file()
+                has_hlc = (hlc_dir / POLICY_JSON).is_file()
                 if part == "hlc":
                     fn = functools.partial(env_fn, str(llc_dir), None, "hlc")
-                    norm = hlc_dir / NORMALIZER_FILE if has_hlc else None
                 else:
                     fn = functools.partial(env_fn, None, str(hlc_dir) if has_hlc else None, "llc")
-                    norm = llc_dir / NORMALIZER_FILE
                 stage.log(f"phase {phase + 1}/{cfg.phases}: training the {part.upper()} for {steps:,} steps")
-                venv = make_vec_env(fn, p, seed, norm, batch_fn=fn)
+                venv = make_vec_env(fn, p, seed, batch_fn=fn)
                 try:
                     if part == "llc":
-                        model = load_model(llc_dir / POLICY_FILE, venv, root / "tb", p.overlap, ppo=p)
+                        model = resume_model(llc_dir, venv, root / "tb", p, cfg.seed)
                     elif has_hlc:
-                        model = load_model(hlc_dir / POLICY_FILE, venv, root / "tb", p.overlap)
+                        model = resume_model(hlc_dir, venv, root / "tb", p, cfg.seed)
                     else:
                         model = build_model(p, cfg.seed, venv, root / "tb")
                     cb = train(

@@ -2,7 +2,7 @@
 
 Streams the dataset's zarr shards (one shard in memory at a time), trains by maximum likelihood
 with SoftFlow noise, AdamW, step decay, gradient-norm clipping and a NaN guard, validates on
-held-out rows, checkpoints, and writes a ``knf`` artifact: ``knf.pt`` (weights, normaliser,
+held-out rows, checkpoints, and writes a ``knf`` artifact: ``knf.safetensors`` (weights, normaliser,
 hyperparameters), TensorBoard scalars in ``tb/``, the log and the final validation metrics.
 Rerunning an interrupted command resumes from the partial artifact's checkpoint.
 """
@@ -30,7 +30,7 @@ from pake.robot import DEFAULT_SPEC
 from stages.common import StageOptions, StageRun, pretrained_dirs, resolve_config, summary_table
 
 KIND = "knf"
-CHECKPOINT = "checkpoint.pt"
+CHECKPOINT = "checkpoint.safetensors"
 LR_MAX = 2.5e-4  # NaN losses upstream at lr ≥ 5e-4 (reference/knf.md §6, IKFlow issues #13, #23)
 # Config keys that may differ between a run and the one it resumes from (--resume).
 RESUMABLE_DIFF = {"steps", "val_every", "ckpt_every", "log_every", "max_nan_skips"}
@@ -59,7 +59,10 @@ class KnfConfig:
     grad_clip: float = 1.0  # max gradient norm
     softflow_sigma: float = 1e-3  # SoftFlow noise std in normalised units (IKFlow paper / train.py)
     pad_noise: float = 1e-3  # std of the padding columns (IKFlow's ml_loss_fn)
-    bf16: bool = True  # bfloat16 autocast for the coefficient nets (CPU AMX); weights stay float32
+    # bfloat16 autocast for the coefficient nets (weights stay float32): off, because its gain
+    # depends on the CPU. `pake bench knf`, batch 512: 6,381 vs 5,597 samples/s (float32) on a
+    # CPU with AMX, but 128 vs 2,535 on an AMD EPYC without it, 20x slower.
+    bf16: bool = False
     holdout_rows: int = 20_000  # the dataset's last rows: validation only, never trained on
     val_poses: int = 500
     val_samples: int = 10  # samples per validation pose at 0.7·tanh latent
@@ -173,7 +176,7 @@ def find_pretrained(store: ArtifactStore, art_id: str) -> Artifact | None:
     """A shipped knf artifact with exactly this id (so ``make all`` does not retrain it)."""
     for d in pretrained_dirs(store):
         if (d / art_id / "manifest.json").is_file():
-            return ArtifactStore(d.parent).load(str(d / art_id), KIND, deep=False)
+            return ArtifactStore(d.parent).load(str(d / art_id), KIND)
     return None
 
 
@@ -333,7 +336,7 @@ def run(
         val = validation()
     writer.close()
 
-    torch.save(cpu_knf().state(step=step, config=stage.config_dict), builder.dir / MODEL_FILE)
+    cpu_knf().save(builder.dir / MODEL_FILE, step=step, config=stage.config_dict)
     ckpt_path.unlink()  # optimiser state: 2× the weights, not needed to use or (approximately) resume the model
     metrics = {
         "steps": step,

@@ -23,9 +23,9 @@ from pake.llc.env import LLCEnv, LLCEnvConfig
 from pake.mdp.curriculum import passes_gate
 from pake.rl.callbacks import CHECKPOINT_DIR, CURVE_FILE, load_checkpoint_state, save_checkpoint, truncate_curve
 from pake.rl.curves import plot_run
-from pake.rl.frozen import NORMALIZER_FILE, POLICY_FILE
+from pake.rl.policy_io import save_policy
 from pake.rl.ppo_config import PPOConfig
-from pake.rl.training import build_model, load_model, make_vec_env, train
+from pake.rl.training import build_model, make_vec_env, resume_model, train
 from pake.robot import DEFAULT_SPEC, load_spec
 from stages.common import StageOptions, StageRun, note_other_robot, pretrained_dirs, resolve_config, summary_table
 
@@ -138,12 +138,12 @@ def curriculum_gate(env: LLCEnvConfig, summary: dict) -> bool:
     )
 
 
-def load_init_model(path, venv, tb_dir, ppo: PPOConfig, init_id: str):
+def load_init_model(path, venv, tb_dir, ppo: PPOConfig, seed: int, init_id: str):
     """The ``--init-from`` policy on this run's env, with this run's PPO settings."""
     try:
-        return load_model(path, venv, tb_dir, ppo.overlap, ppo)
-    except ValueError as e:  # SB3: the observation/action spaces differ
-        raise PakeError(f"--init-from {init_id}: its policy does not fit this env ({e})") from None
+        return resume_model(path, venv, tb_dir, ppo, seed)
+    except PakeError as e:  # e.g. the observation/action layouts differ
+        raise PakeError(f"--init-from {init_id}: {e}") from None
 
 
 def make_env(robot: str, env_cfg: LLCEnvConfig, index: int) -> LLCEnv:
@@ -248,18 +248,18 @@ def run_leg(opts: StageOptions, resume: bool = False, init_from: str | None = No
             "wall_s": float(init.metrics.get("wall_s", 0.0)),
             "curriculum_level": init.metrics.get("curriculum_level"),
         }
-        policy, norm = init.path / POLICY_FILE, init.path / NORMALIZER_FILE
+        policy = init.path
         if (init.path / CURVE_FILE).exists():
             shutil.copyfile(init.path / CURVE_FILE, root / CURVE_FILE)
         stage.log(f"--init-from {init.id}: continuing its policy from step {state['num_timesteps']:,}")
     else:
-        policy, norm = ck / "model.zip", ck / "vecnormalize.pkl"
-    venv = make_vec_env(env_fn(cfg), p, cfg.seed, norm if state else None, batch_fn(cfg))
+        policy = ck
+    venv = make_vec_env(env_fn(cfg), p, cfg.seed, batch_fn(cfg))
     try:
         if warm:
-            model = load_init_model(policy, venv, root / "tb", p, init.id)
+            model = load_init_model(policy, venv, root / "tb", p, cfg.seed, init.id)
         elif state:
-            model = load_model(policy, venv, root / "tb", p.overlap)
+            model = resume_model(policy, venv, root / "tb", p, cfg.seed)
             if model.num_timesteps != state["num_timesteps"]:
                 raise PakeError(
                     f"{ck}: checkpoint is inconsistent (model at {model.num_timesteps:,} steps, state at "
@@ -295,8 +295,7 @@ def run_leg(opts: StageOptions, resume: bool = False, init_from: str | None = No
                 level0=state.get("curriculum_level") if state else 0,
             )
         save_checkpoint(model, root, cb.wall_s, cb.level)
-        model.save(root / POLICY_FILE)
-        venv.save(str(root / NORMALIZER_FILE))
+        save_policy(model, venv, root, training=True)
     finally:
         venv.close()
     summary = cb.summary()

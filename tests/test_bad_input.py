@@ -6,13 +6,16 @@ PakeError → one-line translation); a few run the real command as a subprocess.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 from pathlib import Path
 
 import pytest
+from fakes import fake, fake_pipeline
 from helpers import SPEC, TINY, URDF, assert_no_artifact, chunk_file, error_line, make_dataset, run_cli, run_main
 
+from pake.artifacts import ArtifactStore
 from stages import gen_dataset
 
 
@@ -262,3 +265,230 @@ def test_interrupted_run_leaves_no_complete_artifact(pake, tmp_path, monkeypatch
     monkeypatch.setattr(gen_dataset, "_make_shard", real)
     code, _, err = pake("gen-dataset", "--artifacts-dir", tmp_path, "--workers", "1", *sets())
     assert code == 0 and "resuming: 1 of 4 shards already complete" in err
+
+
+# ---- seeds, PPO settings and episode lengths: refused before any work ---------------------------
+ID = "smoke-0123456789"  # an id's form, of no artifact: every case fails before anything is loaded
+STAGE_ARGS = {
+    "gen-dataset": ["gen-dataset", *sets()],
+    "train-knf": ["train-knf", "--dataset", ID],
+    "train-llc": ["train-llc"],
+    "train-hlc": ["train-hlc", "--knf", ID, "--llc", ID],
+    "evaluate": ["evaluate", "--hlc", ID],
+}
+
+
+def refused_up_front(pake, root: Path, args: list[str], *needles: str) -> str:
+    """A stage refused before it did anything: exit 1, one line, not even a partial directory."""
+    code, out, err = pake(*args, "--artifacts-dir", root)
+    assert code == 1, (out, err)
+    line = error_line(err, *needles)
+    assert not root.exists() or list(root.rglob("*")) == [], list(root.rglob("*"))
+    return line
+
+
+@pytest.mark.parametrize("stage", list(STAGE_ARGS))
+def test_negative_seed(pake, tmp_path, stage):
+    refused_up_front(pake, tmp_path / "a", [*STAGE_ARGS[stage], "--seed", "-1"], "--seed -1", "expected a seed")
+    refused_up_front(pake, tmp_path / "b", [*STAGE_ARGS[stage], "--set", "seed=-1"], "seed=-1")
+
+
+@pytest.mark.parametrize(
+    "stage, item",
+    [
+        ("train-llc", "ppo.learning_rate=1e9"),
+        ("train-llc", "ppo.learning_rate=-1"),
+        ("train-llc", "ppo.gamma=5"),
+        ("train-llc", "ppo.n_epochs=0"),
+        ("train-llc", "ppo.batch_size=0"),
+        ("train-llc", "ppo.ent_coef=nan"),
+        ("train-hlc", "hlc_ppo.learning_rate=1e9"),
+        ("train-hlc", "llc_ppo.gamma=5"),
+        ("train-hlc", "hlc_ppo.n_epochs=0"),
+    ],
+)
+def test_ppo_settings_out_of_range(pake, tmp_path, stage, item):
+    key = item.split("=")[0]
+    line = refused_up_front(pake, tmp_path / "a", [*STAGE_ARGS[stage], "--set", item], key, "expected")
+    assert "Traceback" not in line
+
+
+@pytest.mark.parametrize(
+    "stage, item",
+    [
+        ("train-llc", "env.episode_s=-1"),
+        ("train-llc", "env.settle_s=30"),  # longer than the episode: no error would be averaged
+        ("train-llc", "env.commands.arm_uniform_prob=1.5"),
+        ("train-hlc", "env.llc.episode_s=-1"),
+        ("train-hlc", "env.latent_scale=nan"),
+        ("train-hlc", "env.decimation=0"),
+        ("evaluate", "episode_s=-1"),
+        ("evaluate", "settle_s=-1"),
+        ("evaluate", "workers=0"),
+    ],
+)
+def test_episode_and_env_settings_out_of_range(pake, tmp_path, stage, item):
+    refused_up_front(pake, tmp_path / "a", [*STAGE_ARGS[stage], "--set", item], item.split("=")[0])
+
+
+def test_negative_threads_and_zero_workers(pake, tmp_path):
+    refused_up_front(pake, tmp_path / "a", [*STAGE_ARGS["train-knf"], "--threads", "-1"], "--threads -1")
+    code, _, err = pake("eval-llc", "--llc", ID, "--workers", "0", "--artifacts-dir", tmp_path)
+    assert code == 1
+    error_line(err, "--workers 0", "at least 1")
+
+
+# ---- outputs that cannot be written: refused before any work ------------------------------------
+def test_unwritable_stamp_is_refused_before_the_stage_runs(pake, tmp_path):
+    (tmp_path / "afile").write_text("a regular file: nothing can be created below it")
+    stamp = tmp_path / "afile" / "dataset"
+    root = tmp_path / "artifacts"
+    refused_up_front(pake, root, ["gen-dataset", *sets(), "--stamp", str(stamp)], f"--stamp {stamp}", "not a directory")
+    line = refused_up_front(pake, root, ["train-llc", "--stamp", str(tmp_path)], "--stamp", "is a directory")
+    assert str(tmp_path) in line
+
+
+def test_unwritable_out_is_refused(pake, tmp_path):
+    (tmp_path / "afile").write_text("a regular file")
+    bad = tmp_path / "afile" / "sub"
+    art = make_dataset(tmp_path / "artifacts")
+    root = ["--artifacts-dir", tmp_path / "artifacts"]
+    for cmd in (
+        ["dataset", "inspect", art.id, "--out", bad],
+        ["eval-llc", "--llc", ID, "--out", bad],  # before the LLC is even looked for
+        ["eval-knf", "--knf", ID, "--out", bad],
+        ["sample-knf", "--knf", ID, "--poses", tmp_path / "p.npy", "--out", bad / "refs.npy"],
+        ["render", "--llc", ID, "--out", bad / "v.gif"],
+    ):
+        code, _, err = pake(*cmd, *root)
+        assert code == 1, cmd
+        error_line(err, "--out", str(tmp_path / "afile"), "not a directory")
+    assert not (tmp_path / "artifacts" / "reports").exists()
+
+
+# ---- nonsense arguments -------------------------------------------------------------------------
+@pytest.mark.parametrize("args, needle", [(["--scale", "nan"], "--scale nan"), (["--scale", "-1"], "--scale -1"),
+                                          (["--seed", "-3"], "--seed -3")])  # fmt: skip
+def test_sample_knf_nonsense_latent_scale_or_seed(pake, tmp_path, args, needle):
+    out = tmp_path / "refs.npy"
+    code, _, err = pake("sample-knf", "--knf", ID, "--poses", tmp_path / "p.npy", "--out", out, *args)
+    assert code == 1
+    error_line(err, needle)
+    assert not out.exists()
+
+
+def test_disk_full_in_gen_dataset_is_one_line(pake, tmp_path, monkeypatch):
+    import errno
+
+    from pake.dataset import store as ds
+
+    def full(root, shard, *args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(root / "data.zarr" / "q" / "c" / str(shard)))
+
+    monkeypatch.setattr(ds, "write_shard", full)
+    code, _, err = pake("gen-dataset", "--artifacts-dir", tmp_path, "--workers", "1", *sets())
+    assert code == 1
+    error_line(err, "data.zarr/q/c/0", "No space left on device", "free space")
+    assert_no_artifact(tmp_path)
+
+
+def test_a_damaged_finished_dataset_is_not_taken_as_up_to_date(pake, tmp_path):
+    """gen-dataset's up-to-date check compares the file list and sizes: cheap, and enough to see a
+    lost or truncated shard (a flipped byte needs `pake artifacts verify`)."""
+    art = make_dataset(tmp_path)
+    chunk = chunk_file(art.path, "pose", 1)
+    rel = str(chunk.relative_to(art.path))
+    chunk.unlink()
+    code, _, err = pake("gen-dataset", "--artifacts-dir", tmp_path, "--workers", "1", *sets())
+    assert code == 1
+    error_line(err, str(art.path), f"{rel}: missing", "--force rebuilds it")
+    code, _, err = pake("gen-dataset", "--artifacts-dir", tmp_path, "--workers", "1", "--force", *sets())
+    assert code == 0 and ArtifactStore(tmp_path).load(art.id, "dataset").id == art.id
+
+
+# ---- eval-llc --commands ----------------------------------------------------------------------------
+@pytest.fixture
+def llc_root(tmp_path) -> tuple[Path, str]:
+    """A placeholder llc artifact: eval-llc reads its config and refuses a commands file before
+    loading the policy."""
+    return tmp_path, fake(tmp_path, "llc").id
+
+
+@pytest.mark.parametrize(
+    "name, data, needles",
+    [
+        ("cmds.csv", bytes(range(256)), ["not a text file"]),
+        ("cmds.npy", b"\x93NUMPY\x01\x00v\x00{'descr': '<f8'}", ["not a text file"]),
+        ("cmds.json", b"\x89PNG\r\n\x1a\n\x00\x00", ["not a text file"]),
+        ("cmds.csv", b"vx,vy,wz,h,roll,pitch,joint_1\n0,0,0,0.45,0,0,0.3\n", ["'joint_1'", "joint1", "unknown column"]),
+        ("cmds.json", b'[{"vx": 0, "vy": 0, "wz": 0, "h": 0.45, "roll": 0, "pitch": 0, "Joint2": 0.1}]', ["'Joint2'"]),
+        ("cmds.csv", b"vx,vy,wz,h,roll,pitch\n0,0,0,0.45,0,0,7\n", ["row 1 has more values"]),
+    ],
+    ids=["binary", "npy", "png-as-json", "misspelt-csv", "misspelt-json", "extra-value"],
+)
+def test_bad_commands_file(pake, llc_root, name, data, needles):
+    root, llc = llc_root
+    path = root / name
+    path.write_bytes(data)
+    code, _, err = pake("eval-llc", "--llc", llc, "--commands", path, "--artifacts-dir", root)
+    assert code == 1
+    error_line(err, f"--commands {path}", *needles)
+    assert not (root / "reports").exists()
+
+
+# ---- reports and manifests ----------------------------------------------------------------------
+def test_evaluate_refuses_a_damaged_or_edited_report(pake, tmp_path):
+    arts = fake_pipeline(tmp_path)
+    report = arts["report"]
+    args = ["evaluate", "--profile", "smoke", "--hlc", arts["hlc"].id, "--artifacts-dir", tmp_path]
+    code, out, _ = pake(*args, "--json")
+    assert code == 0 and '"mean": 0.436' in out  # an up-to-date report is printed, not rebuilt
+    manifest = json.loads((report.path / "manifest.json").read_text())
+    manifest["metrics"]["table"]["PAKE"]["errors"]["ee_pos"]["mean"] = 0.036
+    (report.path / "manifest.json").write_text(json.dumps(manifest))
+    code, _, err = pake(*args, "--json")
+    assert code == 1
+    error_line(err, str(report.path), "manifest_hash", "--force rebuilds it")
+
+    arts = fake_pipeline(tmp_path)  # the same ids, rebuilt
+    (arts["report"].path / "table_i.md").unlink()
+    code, _, err = pake(*args)
+    assert code == 1
+    error_line(err, str(arts["report"].path), "table_i.md: missing", "--force rebuilds it")
+
+
+def test_evaluate_refuses_a_knf_replaced_under_the_same_id(pake, tmp_path):
+    arts = fake_pipeline(tmp_path)
+    replaced = fake(tmp_path, "knf", inputs={"dataset": arts["dataset"]}, files={"knf.pt": b"other weights"})
+    assert replaced.id == arts["knf"].id and replaced.content_hash != arts["knf"].content_hash
+    code, _, err = pake("evaluate", "--profile", "smoke", "--hlc", arts["hlc"].id, "--artifacts-dir", tmp_path)
+    assert code == 1
+    error_line(err, str(replaced.path), f"not the knf hlc {arts['hlc'].id} was built from")
+
+
+def test_malformed_manifest_in_artifacts_list(pake, tmp_path):
+    good, bad = fake(tmp_path, "llc"), fake(tmp_path, "dataset")
+    manifest = json.loads((bad.path / "manifest.json").read_text())
+    manifest["files"]["placeholder.bin"] = "not a file record"
+    (bad.path / "manifest.json").write_text(json.dumps(manifest))
+    code, out, err = pake("artifacts", "list", "--artifacts-dir", tmp_path)
+    assert code == 1 and good.id in out
+    error_line(err, str(bad.path), "malformed manifest.json", "placeholder.bin has no sha256")
+
+
+def test_bare_knf_file_inside_an_artifact_is_checked(pake, tmp_path):
+    import numpy as np
+
+    art = fake(tmp_path, "knf", inputs={"dataset": fake(tmp_path, "dataset")}, files={"knf.pt": b"w" * 64})
+    poses = tmp_path / "p.npy"
+    np.save(poses, np.array([[0.3, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0]]))
+    (art.path / "knf.pt").write_bytes(b"w" * 63)
+    out = tmp_path / "refs.npy"
+    code, _, err = pake("sample-knf", "--knf", art.path / "knf.pt", "--poses", poses, "--out", out)
+    assert code == 1
+    error_line(err, str(art.path), "knf.pt: size 63 != 64")
+    (art.path / "knf.pt").write_bytes(b"v" * 64)  # same size: the file it reads is hashed
+    code, _, err = pake("sample-knf", "--knf", art.path / "knf.pt", "--poses", poses, "--out", out)
+    assert code == 1
+    error_line(err, str(art.path), "knf.pt: hash mismatch")
+    assert not out.exists()

@@ -14,8 +14,10 @@ from helpers import TINY, assert_no_artifact, chunk_file, error_line, make_datas
 
 from pake.artifacts import Artifact, ArtifactStore
 from pake.dataset import store as ds
+from pake.dataset.sampling import chunk_seed, sample_uniform
 from pake.dataset.store import Dataset
 from pake.kinematics import PartialChain
+from pake.kinematics.self_collision import ArmBodyCollision
 from pake.robot import load_spec
 from stages import gen_dataset
 
@@ -221,6 +223,33 @@ def test_manifest_metrics_and_shard_markers_match_the_data(reference):
         assert (marker["shard"], marker["start"], marker["rows"]) == (s, 300 * s, min(300, 1000 - 300 * s))
         for rel, digest in marker["files"].items():
             assert reference.manifest["files"][rel]["sha256"] == digest
+
+
+def test_no_reference_has_its_arm_in_the_body_and_the_rejected_share_is_recorded(reference):
+    import zarr
+
+    q, _ = arrays(reference)
+    check = ArmBodyCollision.from_spec(load_spec())
+    assert not check.check_reference(q).any()
+    share = reference.metrics["self_collision_rejected_share"]
+    counts = reference.metrics["stats"]["self_collision"]
+    assert 0.01 < share < 0.15 and counts["rejected_share"] == share  # ~5 % of uniform arm postures collide
+    assert counts["checked"] - counts["rejected"] >= 1000 and counts["rejected"] == round(share * counts["checked"])
+    attrs = dict(zarr.open_group(reference.path / ds.ZARR_DIR, mode="r").attrs)["self_collision"]
+    assert attrs["enabled"] is True and attrs["rejected_share"] == share and attrs["body_links"][0] == "trunk"
+
+
+def test_without_rejection_the_rows_are_the_plain_uniform_draws(tmp_path, reference):
+    art = make_dataset(tmp_path, "reject_self_collision=false")
+    assert art.id != reference.id
+    q, pose = arrays(art)
+    spec = load_spec()
+    low, high = (torch.tensor(v, dtype=torch.float32) for v in (spec.ref_low, spec.ref_high))
+    first = sample_uniform(low, high, 128, chunk_seed(0, 0, 0))  # TINY: shard 0, chunk 0 = rows 0..127
+    assert np.array_equal(q[:128], first.numpy())
+    assert ArmBodyCollision.from_spec(spec).check_reference(q).any()
+    assert art.metrics["self_collision_rejected_share"] is None
+    assert Dataset.open(art.path).attrs["self_collision"] == {"enabled": False}
 
 
 # ---- (d) up to date / --force ---------------------------------------------------------------

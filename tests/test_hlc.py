@@ -101,7 +101,11 @@ def test_batch_env_matches_stepping_each_env(pipeline, learner):
 def test_train_hlc_artifact_holds_hlc_and_finetuned_llc(pipeline):
     _, knf, llc, hlc = pipeline
     for sub in ("hlc", "llc"):
-        assert (hlc.path / sub / "policy.zip").is_file() and (hlc.path / sub / "vecnormalize.pkl").is_file()
+        assert {f.name for f in (hlc.path / sub).iterdir()} == {
+            "policy.safetensors",
+            "policy.json",
+            "training.safetensors",
+        }
     assert hlc.manifest["inputs"]["knf"]["id"] == knf.id and hlc.manifest["inputs"]["llc"]["id"] == llc.id
     assert not hlc.verify()
 

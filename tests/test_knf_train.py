@@ -69,7 +69,7 @@ def test_train_knf_writes_a_knf_artifact(trained, data_root, dataset_id):
     assert m["kind"] == "knf" and trained.id.startswith("local-")
     assert m["inputs"]["dataset"]["id"] == dataset_id and m["inputs"]["dataset"]["content_hash"]
     assert m["config"]["flow"]["n_layers"] == 12 and m["config"]["flow"]["width"] == 12
-    assert "knf.pt" in m["files"] and "log.txt" in m["files"] and "checkpoint.pt" not in m["files"]
+    assert "knf.safetensors" in m["files"] and "log.txt" in m["files"] and "checkpoint.safetensors" not in m["files"]
     assert any(f.startswith("tb/events.out.tfevents") for f in m["files"])  # TensorBoard scalars
     assert m["metrics"]["steps"] == 40 and m["metrics"]["nan_skipped"] == 0
     assert {"nll", "pos_mm_median_z0", "pos_mm_median_tanh"} <= set(m["metrics"]["val"])
@@ -131,7 +131,7 @@ def test_nan_guard_skips_counts_and_aborts(trained):
 
 # ---- resume ---------------------------------------------------------------------------------
 def _state(art) -> dict:
-    return torch.load(art.path / "knf.pt", weights_only=False)["state_dict"]
+    return T.load_checkpoint(art.path / "knf.safetensors")["state_dict"]
 
 
 def test_interrupted_run_resumes_exactly(tmp_path, trained, data_root, dataset_id):
@@ -148,7 +148,7 @@ def test_interrupted_run_resumes_exactly(tmp_path, trained, data_root, dataset_i
     deadline = time.time() + 60
     try:
         while time.time() < deadline and proc.poll() is None:
-            found = list((root / "knf").glob(".partial-*/checkpoint.pt"))
+            found = list((root / "knf").glob(".partial-*/checkpoint.safetensors"))
             if found:
                 ckpt = found[0]
                 break
@@ -157,10 +157,10 @@ def test_interrupted_run_resumes_exactly(tmp_path, trained, data_root, dataset_i
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     assert ckpt is not None, "no checkpoint appeared"
-    step = torch.load(ckpt, weights_only=False)["step"]
+    step = T.load_checkpoint(ckpt)["step"]
     assert 0 < step < 120
     resumed = train(root, dataset_id, "steps=120")
-    assert f"resuming from checkpoint.pt at step {step}" in (resumed.path / "log.txt").read_text()
+    assert f"resuming from checkpoint.safetensors at step {step}" in (resumed.path / "log.txt").read_text()
     straight = train(tmp_path / "straight", str(data_root / "dataset" / dataset_id), "steps=120")
     assert straight.id == resumed.id
     a, b = _state(resumed), _state(straight)
@@ -223,6 +223,7 @@ def test_eval_knf_cli_json(pake, tmp_path, trained, data_root):
             e = entry[variant]
             assert {"mean", "median", "p90"} <= set(e["pos_mm"]) and {"mean", "median", "p90"} <= set(e["rot_deg"])
             assert set(e["diversity"]) == {"torso", "arm"} and e["ms_per_1000"] > 0
+            assert 0.0 <= e["self_collision_pct"] <= 100.0
         assert entry["refine3"]["outside_limits_pct"] == 0.0
         assert entry["refine3"]["pos_mm"]["median"] < entry["plain"]["pos_mm"]["median"]
     assert result["modes"]["z0"]["plain"]["diversity"]["arm"] == 0.0
@@ -233,6 +234,7 @@ def test_eval_knf_cli_json(pake, tmp_path, trained, data_root):
                              *[a for s in sets for a in ("--set", s)])  # fmt: skip
     assert code == 0, err
     assert "tanh0.7" in stdout and "refine3" in stdout and "z = 0: deterministic True" in stdout
+    assert "arm in" in stdout and "body" in stdout  # the self-collision column (its header may wrap)
 
 
 # ---- bad input --------------------------------------------------------------------------------

@@ -227,7 +227,9 @@ def smoke_llc(tmp_path_factory):
 
 def test_train_llc_writes_a_complete_artifact(smoke_llc):
     root, art = smoke_llc
-    assert (art.path / "policy.zip").is_file() and (art.path / "vecnormalize.pkl").is_file()
+    for name in ("policy.safetensors", "policy.json", "training.safetensors"):
+        assert (art.path / name).is_file(), name
+    assert not list(art.path.glob("*.zip")) and not list(art.path.glob("*.pkl"))
     assert art.metrics["env_steps"] == 256
     assert not art.verify()
     assert (art.path / "learning_curve.csv").is_file() and (art.path / "learning_curve.png").is_file()
@@ -390,7 +392,7 @@ def test_a_shipped_finished_llc_counts_as_built(smoke_llc, tmp_path):
     assert got.id == art.id and got.path == tmp_path / "llc" / art.id
     assert not got.verify()
     shutil.rmtree(got.path)
-    (shipped / "policy.zip").write_bytes(b"not a policy")
+    (shipped / "policy.safetensors").write_bytes(b"not a policy")
     with pytest.raises(PakeError, match="corrupted"):
         train_llc.run(opts(tmp_path))
 

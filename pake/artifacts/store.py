@@ -2,7 +2,9 @@
 
 An artifact is ``<root>/<kind>/<id>/`` with a ``manifest.json``. It is built in a hidden sibling
 directory and renamed into place only when complete, so a directory with a valid manifest is a
-complete artifact and nothing else is. Inputs are refused with a one-line :class:`PakeError`.
+complete artifact and nothing else is. Inputs are refused with a one-line :class:`PakeError`:
+missing, incomplete, corrupted files, and a manifest that is malformed
+(pake/artifacts/manifest_schema.py) or edited since it was written (pake/artifacts/identity.py).
 """
 
 from __future__ import annotations
@@ -17,27 +19,28 @@ from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
+from pake.artifacts.identity import (
+    MANIFEST,
+    MANIFEST_HASH,
+    NO_MANIFEST_HASH,
+    artifact_id,
+    canonical_json,
+    check_id,
+    hash_problem,
+    id_problem,
+    manifest_hash,
+    short_hash,
+)
+from pake.artifacts.manifest_schema import SCHEMA_VERSION, check_structure, is_plain_name
 from pake.errors import PakeError
 
-SCHEMA_VERSION = 1
-MANIFEST = "manifest.json"
+__all__ = ["MANIFEST", "SCHEMA_VERSION", "Artifact", "ArtifactBuilder", "ArtifactStore", "artifact_id",
+           "canonical_json", "read_manifest", "short_hash"]  # fmt: skip
+
 PARTIAL_PREFIX = ".partial-"
+CONTENT_HASH_LEN = 16  # hex digits of an artifact's content hash (what dependants record)
 _HASH_BLOCK = 1 << 22
-
-
-def canonical_json(obj: Any) -> str:
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
-
-
-def short_hash(obj: Any, n: int = 10) -> str:
-    return hashlib.sha256(canonical_json(obj).encode()).hexdigest()[:n]
-
-
-def artifact_id(profile: str, config: dict, input_ids: dict[str, str], robot_hash: str) -> str:
-    """Deterministic id: ``<profile>-<hash of (resolved config, input ids, robot spec hash)>``."""
-    return f"{profile}-{short_hash({'config': config, 'inputs': input_ids, 'robot': robot_hash})}"
 
 
 def file_sha256(path: Path) -> str:
@@ -68,7 +71,27 @@ def code_version() -> str:
 
 
 def _list_files(root: Path) -> list[str]:
-    return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file() and p.name != MANIFEST)
+    """Every file below ``root`` but its manifest; a symbolic link is refused (an artifact holds
+    its own bytes, or its hashes say nothing about what a consumer reads)."""
+    rels = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        for name in [*dirnames, *filenames]:
+            if os.path.islink(os.path.join(dirpath, name)):
+                raise PakeError(f"artifact {root}: {os.path.join(dirpath, name)} is a symbolic link, not a file")
+        rels += [os.path.relpath(os.path.join(dirpath, f), root) for f in filenames]
+    return sorted(r for r in rels if r != MANIFEST)
+
+
+def _linked(root: Path, rel: str, checked: dict[Path, bool]) -> bool:
+    """Whether ``rel`` or a directory on its way below ``root`` is a symbolic link."""
+    p = root
+    for part in rel.split("/"):
+        p = p / part
+        if p not in checked:
+            checked[p] = p.is_symlink()
+        if checked[p]:
+            return True
+    return False
 
 
 @dataclass(frozen=True)
@@ -89,7 +112,7 @@ class Artifact:
     @property
     def content_hash(self) -> str:
         """Hash of the artifact's file hashes: what downstream manifests record for an input."""
-        return short_hash(self.manifest["files"], 16)
+        return short_hash(self.manifest["files"], CONTENT_HASH_LEN)
 
     @property
     def config(self) -> dict:
@@ -100,11 +123,16 @@ class Artifact:
         return self.manifest.get("metrics", {})
 
     def verify(self, deep: bool = True) -> list[str]:
-        """Problems found: missing / resized files, and with ``deep`` any hash mismatch."""
-        problems = []
+        """Problems found: a manifest edited since it was written (its own hash, or an id its
+        config, inputs and robot no longer give), symbolic links, missing or resized files, and
+        with ``deep`` any file hash mismatch. Without ``deep`` it reads no file's content."""
+        problems = [p for p in (hash_problem(self.manifest), id_problem(self.manifest)) if p]
         files: dict[str, dict] = self.manifest["files"]
-        existing = [r for r in files if (self.path / r).is_file()]
-        problems += [f"{r}: missing" for r in files if r not in existing]
+        checked: dict[Path, bool] = {}
+        linked = [r for r in files if _linked(self.path, r, checked)]
+        problems += [f"{r}: a symbolic link, not a file of the artifact" for r in linked]
+        existing = [r for r in files if r not in linked and (self.path / r).is_file()]
+        problems += [f"{r}: missing" for r in files if r not in linked and r not in existing]
         for r in existing:
             if (self.path / r).stat().st_size != files[r]["size"]:
                 problems.append(f"{r}: size {(self.path / r).stat().st_size} != {files[r]['size']}")
@@ -113,24 +141,35 @@ class Artifact:
             problems += [f"{r}: hash mismatch" for r in existing if actual[r] != files[r]["sha256"]]
         return problems
 
+    def warnings(self) -> list[str]:
+        """What :meth:`verify` cannot check of this artifact (an older manifest has no own hash)."""
+        return [] if MANIFEST_HASH in self.manifest else [NO_MANIFEST_HASH]
+
+    def check_file(self, rel: str) -> None:
+        """Refuse (one line) the artifact unless its file ``rel`` has the recorded hash: for a
+        command that reads that one file anyway, after a shallow :meth:`verify`."""
+        rec = self.manifest["files"].get(rel)
+        if rec is None:
+            raise PakeError(f"artifact {self.path}: {rel} is not one of its files")
+        if file_sha256(self.path / rel) != rec["sha256"]:
+            raise PakeError(f"artifact {self.path}: corrupted ({rel}: hash mismatch)")
+
 
 def read_manifest(path: Path) -> dict:
-    """The manifest of an artifact directory, or a PakeError saying why it is not one."""
+    """The manifest of an artifact directory, or a PakeError saying why it is not one: missing,
+    not JSON, malformed (pake/artifacts/manifest_schema.py) or of another schema."""
     mpath = path / MANIFEST
     if not path.is_dir():
         raise PakeError(f"artifact {path}: not found")
     if not mpath.is_file():
         raise PakeError(f"artifact {path}: incomplete (no {MANIFEST})")
+    if mpath.is_symlink():
+        raise PakeError(f"artifact {path}: {MANIFEST} is a symbolic link, not the artifact's own")
     try:
         manifest = json.loads(mpath.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise PakeError(f"artifact {path}: corrupted {MANIFEST} ({exc})") from exc
-    if not isinstance(manifest, dict):
-        raise PakeError(f"artifact {path}: corrupted {MANIFEST} (not a JSON object)")
-    missing = {"schema", "kind", "id", "files", "config", "inputs", "robot"} - set(manifest)
-    if missing:
-        raise PakeError(f"artifact {path}: {MANIFEST} lacks {sorted(missing)}")
-    return manifest
+    return check_structure(manifest, f"artifact {path}")
 
 
 class ArtifactStore:
@@ -141,6 +180,12 @@ class ArtifactStore:
 
     def path(self, kind: str, art_id: str) -> Path:
         return self.root / kind / art_id
+
+    def report_dir(self, name: str) -> Path:
+        """``<root>/reports/<name>``, for a name that stays one directory below it."""
+        if not is_plain_name(name):
+            raise PakeError(f"report directory {name!r}: not a plain name (it would leave {self.root / 'reports'})")
+        return self.root / "reports" / name
 
     def find(self, kind: str, art_id: str) -> Artifact | None:
         """The complete artifact ``kind/art_id`` if there is one (no hashing)."""
@@ -155,6 +200,10 @@ class ArtifactStore:
         p = Path(ref)
         if (p / MANIFEST).exists() or p.is_dir():
             return p
+        return self.locate(ref, kind)
+
+    def locate(self, ref: str, kind: str | None = None) -> Path:
+        """``kind/id`` or a bare id in this store (never a path elsewhere: what a manifest names)."""
         if kind and self.path(kind, ref).exists():
             return self.path(kind, ref)
         if (self.root / ref).is_dir():
@@ -174,12 +223,31 @@ class ArtifactStore:
 
     def load(self, ref: str, kind: str, robot_hash: str | None = None, deep: bool = True) -> Artifact:
         """Load an input artifact, refusing it (one-line PakeError) if it is missing, incomplete,
-        corrupted, of another schema or kind, or built for another robot."""
-        path = self.resolve(ref, kind)
+        corrupted or edited, of another schema or kind, or built for another robot."""
+        return self.check(self.resolve(ref, kind), kind, robot_hash, deep)
+
+    def load_input(
+        self, dependant: Artifact, name: str, kind: str, robot_hash: str | None = None, deep: bool = True
+    ) -> Artifact:
+        """The input ``name`` that ``dependant``'s manifest records, by its id in this store, and
+        only if it is the very content the dependant was built from (its recorded content hash)."""
+        rec = dependant.manifest["inputs"].get(name)
+        if rec is None:
+            raise PakeError(f"artifact {dependant.path}: records no {name} input")
+        if rec["kind"] != kind:
+            raise PakeError(f"artifact {dependant.path}: its {name} input is a {rec['kind']!r}, expected {kind!r}")
+        art = self.check(self.locate(rec["id"], kind), kind, robot_hash, deep)
+        if art.content_hash != rec["content_hash"]:
+            raise PakeError(
+                f"artifact {art.path}: not the {kind} {dependant.kind} {dependant.id} was built from (content hash "
+                f"{art.content_hash}, recorded {rec['content_hash']}): replaced under the same id?"
+            )
+        return art
+
+    def check(self, path: Path, kind: str, robot_hash: str | None = None, deep: bool = True) -> Artifact:
+        """The artifact at ``path``, refused (one line) unless it is a sound ``kind`` for the robot."""
         manifest = read_manifest(path)
         art = Artifact(path, manifest)
-        if manifest["schema"] != SCHEMA_VERSION:
-            raise PakeError(f"artifact {path}: schema {manifest['schema']}, expected {SCHEMA_VERSION}")
         if manifest["kind"] != kind:
             raise PakeError(f"artifact {path}: is a {manifest['kind']!r} artifact, expected {kind!r}")
         if robot_hash is not None and manifest["robot"].get("hash") != robot_hash:
@@ -190,6 +258,17 @@ class ArtifactStore:
         problems = art.verify(deep=deep)
         if problems:
             raise PakeError(f"artifact {path}: corrupted ({'; '.join(problems[:3])})")
+        return art
+
+    def file_artifact(self, file: Path, kind: str, robot_hash: str | None = None) -> Artifact | None:
+        """The artifact a file given on its own (a bare ``--knf`` model file) belongs to, checked as an
+        input is (shallow) and that file by its hash, since the caller reads it anyway; None for
+        a file outside any artifact (a user's own checkpoint)."""
+        directory = Path(os.path.abspath(file)).parent
+        if not (directory / MANIFEST).is_file():
+            return None
+        art = self.check(directory, kind, robot_hash, deep=False)
+        art.check_file(file.name)
         return art
 
     def list(self) -> list[Artifact]:
@@ -223,6 +302,9 @@ class ArtifactStore:
 
     def begin(self, kind: str, art_id: str, fresh: bool = False) -> ArtifactBuilder:
         """Start (or, unless ``fresh``, resume) building ``kind/art_id`` in its partial directory."""
+        if not is_plain_name(kind):
+            raise PakeError(f"artifact kind {kind!r}: not a plain name")
+        check_id(art_id, f"{kind} artifact")
         tmp = self.partial_dir(kind, art_id)
         if fresh and tmp.exists():
             shutil.rmtree(tmp)
@@ -250,7 +332,8 @@ class ArtifactBuilder:
         metrics: dict | None = None,
         known_hashes: dict[str, str] | None = None,
     ) -> Artifact:
-        """Hash every file (reusing ``known_hashes``), write the manifest, rename into place."""
+        """Hash every file (reusing ``known_hashes``), write the manifest with its own hash,
+        rename into place. Refused if the manifest would not reproduce the id (a stage bug)."""
         rels = _list_files(self.dir)
         known = {r: h for r, h in (known_hashes or {}).items() if r in rels}
         hashes = {**hash_files(self.dir, [r for r in rels if r not in known]), **known}
@@ -266,8 +349,13 @@ class ArtifactBuilder:
             "files": {r: {"sha256": hashes[r], "size": (self.dir / r).stat().st_size} for r in rels},
             "metrics": metrics or {},
         }
+        manifest = json.loads(json.dumps(manifest, default=str))  # as a consumer will read it back
+        manifest[MANIFEST_HASH] = manifest_hash(manifest)
+        check_structure(manifest, f"{self.kind} {self.id}")
+        if (problem := id_problem(manifest)) is not None:
+            raise PakeError(f"{self.kind} {self.id}: not committed, {problem}")
         tmp_manifest = self.dir / (MANIFEST + ".tmp")
-        tmp_manifest.write_text(json.dumps(manifest, indent=2, default=str) + "\n")
+        tmp_manifest.write_text(json.dumps(manifest, indent=2) + "\n")
         tmp_manifest.rename(self.dir / MANIFEST)
         final = self.store.path(self.kind, self.id)
         if final.exists():  # --force rebuild: move the old one aside first, then drop it

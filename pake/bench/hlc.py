@@ -23,7 +23,7 @@ def _untrained_llc(spec):
     cfg = LLCTrainConfig()
     cfg.ppo.n_envs, cfg.ppo.n_workers, cfg.ppo.n_steps, cfg.ppo.batch_size = 1, 0, 64, 64
     venv = make_vec_env(env_fn(cfg), cfg.ppo, 0)
-    policy = FrozenPolicy(build_model(cfg.ppo, 0, venv, None), venv)
+    policy = FrozenPolicy(build_model(cfg.ppo, 0, venv, None).policy, venv)
     venv.close()
     return policy
 

@@ -25,6 +25,7 @@ ZARR_DIR = "data.zarr"
 SHARD_DIR = "shards"
 POSE_COLUMNS = ("x", "y", "z", "qw", "qx", "qy", "qz")
 POSE_UNITS = ("m", "m", "m", "1", "1", "1", "1")
+REJECTION_KEY = "self_collision"  # shard stats and root attribute: the arm–body rejection's counts
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,12 @@ class ColumnStats:
         return {k: getattr(self, k).tolist() for k in ("min", "max", "sum", "sumsq")}
 
 
+def update_attrs(root: Path, attrs: dict) -> None:
+    """Merge ``attrs`` into the store's root attributes (what is known only once all shards are done)."""
+    group = zarr.open_group(root / ZARR_DIR, mode="r+")
+    group.attrs.update(attrs)
+
+
 def write_shard(root: Path, shard: int, start: int, q: np.ndarray, pose: np.ndarray, stats: dict) -> dict:
     """Write one shard's chunks, hash them and atomically drop its completion marker."""
     group = zarr.open_group(root / ZARR_DIR, mode="r+")
@@ -148,6 +155,11 @@ def aggregate_stats(markers: list[dict]) -> dict:
         mean = s / n
         std = np.sqrt(np.maximum(ss / n - mean**2, 0.0))
         out[key] = {"min": lo.tolist(), "max": hi.tolist(), "mean": mean.tolist(), "std": std.tolist()}
+    counts = [m["stats"][REJECTION_KEY] for m in markers if REJECTION_KEY in m["stats"]]
+    if counts:  # draws checked for self-collision and rejected; shards before the check have none
+        checked, rejected = sum(c["checked"] for c in counts), sum(c["rejected"] for c in counts)
+        share = rejected / checked if checked else None
+        out[REJECTION_KEY] = {"checked": checked, "rejected": rejected, "rejected_share": share}
     return out
 
 

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from gymnasium.utils import seeding
 
+from pake import ranges
 from pake.eval.metrics import orientation_error, position_error
 from pake.hlc.bezier import WEIGHT_RANGE, RationalBezier, sample_trajectory
 from pake.llc.env import LLCEnv, LLCEnvConfig, one_env_only
@@ -47,6 +48,16 @@ class HLCEnvConfig:
     decimation: int = 2  # LLC steps per HLC step (100 Hz / 2 = 50 Hz)
     smoothness: float = 20.0  # scale of ‖q_ref,t − q_ref,t−1‖², a penalty in r_neg (Sec. III-D.1)
     bezier_weights: tuple[float, float] = WEIGHT_RANGE
+
+    def validate(self, key: str) -> None:
+        """Range checks before any env starts (the LLC env inside checks itself)."""
+        ranges.positive(f"{key}.latent_scale", self.latent_scale)
+        ranges.positive(f"{key}.action_clip", self.action_clip)
+        ranges.at_least(f"{key}.decimation", self.decimation, 1)
+        ranges.non_negative(f"{key}.smoothness", self.smoothness)
+        low, high = self.bezier_weights
+        ranges.positive(f"{key}.bezier_weights[0]", low)
+        ranges.between(f"{key}.bezier_weights[1]", high, low)
 
 
 def sample_velocity(rng: np.random.Generator, cfg: LLCEnvConfig) -> np.ndarray:

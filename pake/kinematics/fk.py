@@ -67,7 +67,7 @@ def _matvec(a: Mat, v: list[Entry]) -> list[Entry]:
     return [_dot(a[i], v) for i in range(3)]
 
 
-def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
+def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
     """URDF origin rotation: R = R_z(yaw)·R_y(pitch)·R_x(roll)."""
     r, p, y = rpy
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
@@ -156,7 +156,7 @@ class PartialChain:
         # Accumulate fixed-joint transforms and fold them into the next movable joint's origin.
         acc_r, acc_p = np.eye(3), np.zeros(3)
         for j in spec.arm_chain:
-            r = acc_r @ _rpy_matrix(np.asarray(j.rpy))
+            r = acc_r @ rpy_matrix(np.asarray(j.rpy))
             p = acc_p + acc_r @ np.asarray(j.xyz)
             if not j.movable:
                 acc_r, acc_p = r, p

@@ -19,8 +19,10 @@ from pake.knf.flow import KnfFlow
 from pake.knf.normalize import POSE_DIM, Normalizer
 from pake.knf.refine import refine as dls_refine
 from pake.robot import RobotSpec, load_spec
+from pake.safe_io import load_bundle, save_bundle
 
-MODEL_FILE = "knf.pt"
+MODEL_FILE = "knf.safetensors"  # weights + a JSON header (pake.safe_io): loading runs no code
+OLD_MODEL_FILE = "knf.pt"  # the torch.save format of earlier releases, refused
 MODEL_FORMAT = 1
 Latent = Literal["zero", "gaussian", "tanh", "uniform"]
 # Default latent scales: 0.75 is IKFlow's evaluation scale (reference/knf.md §5); 0.7 is the
@@ -69,6 +71,24 @@ class Knf:
             **extra,
         }
 
+    def save(self, path: Path, **extra) -> None:
+        """Write the model as one safetensors file: the flow's weights and a JSON header."""
+        state = self.state(**extra)
+        weights = state.pop("state_dict")
+        save_bundle(path, weights, state)
+
+    @staticmethod
+    def read_state(path: Path, where: str) -> dict:
+        """A saved model's state (as :meth:`state` returns it) from its safetensors file."""
+        if path.suffix == ".pt" or (not path.exists() and path.with_name(OLD_MODEL_FILE).exists()):
+            raise PakeError(
+                f"{where}: {path.name if path.suffix == '.pt' else OLD_MODEL_FILE} is the old torch.save format, which "
+                "pake no longer loads because unpickling runs code; retrain the KNF or convert it with the release "
+                "that wrote it"
+            )
+        weights, meta = load_bundle(path, where)
+        return {**meta, "state_dict": weights}
+
     @classmethod
     def from_state(cls, state: dict, spec: RobotSpec | None = None, where: str = "knf") -> Knf:
         if not isinstance(state, dict) or state.get("format") != MODEL_FORMAT:
@@ -83,21 +103,19 @@ class Knf:
 
     @classmethod
     def load(cls, ref: str | Path, artifacts_dir: str | Path = "artifacts", spec: RobotSpec | None = None) -> Knf:
-        """A knf artifact (id, kind/id or path; verified) or a bare ``knf.pt`` file."""
+        """A knf artifact (id, kind/id or path; verified) or a bare ``knf.safetensors`` file."""
         from pake.artifacts import ArtifactStore
 
         path = Path(ref)
         if path.is_file():
+            spec = spec or load_spec()
+            ArtifactStore(artifacts_dir).file_artifact(path, "knf", robot_hash=spec.kinematic_hash)
             where = str(path)
         else:
             spec = spec or load_spec()
             art = ArtifactStore(artifacts_dir).load(str(ref), "knf", robot_hash=spec.kinematic_hash)
             path, where = art.path / MODEL_FILE, f"knf {art.id}"
-        try:
-            state = torch.load(path, map_location="cpu", weights_only=False)
-        except Exception as exc:  # noqa: BLE001
-            raise PakeError(f"{where}: cannot read {path.name} ({type(exc).__name__})") from exc
-        return cls.from_state(state, spec, where)
+        return cls.from_state(cls.read_state(path, where), spec, where)
 
     # ---- decoding -------------------------------------------------------------------------
     def condition(self, pose: torch.Tensor) -> torch.Tensor:

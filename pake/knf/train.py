@@ -8,7 +8,6 @@ with fewer ``steps`` is a prefix of a longer one with the same config.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +20,7 @@ from pake.dataset.store import Dataset
 from pake.errors import PakeError
 from pake.knf.flow import KnfFlow
 from pake.knf.normalize import Normalizer
+from pake.safe_io import flatten_optimizer, load_bundle, save_bundle, unflatten_optimizer
 
 _EPOCH_STREAM = 1 << 20  # spawn-key offsets: data order and per-step noise draw disjoint seeds
 _NOISE_STREAM = 2 << 20
@@ -165,18 +165,30 @@ def guarded_step(
     return None, float(grad_norm)
 
 
+FLOW, OPT = "flow.", "optimizer."
+
+
 def save_checkpoint(path: Path, state: dict) -> None:
-    """Atomic write: a crash mid-save leaves the previous checkpoint intact."""
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
-    torch.save(state, tmp)
-    tmp.replace(path)
+    """Weights, optimiser moments and counters in one safetensors file (:mod:`pake.safe_io`),
+    written atomically: a crash mid-save leaves the previous checkpoint intact."""
+    rest = {k: v for k, v in state.items() if k not in ("state_dict", "optimizer")}
+    tensors = {f"{FLOW}{k}": v for k, v in state["state_dict"].items()}
+    if "optimizer" in state:
+        opt_tensors, opt_meta = flatten_optimizer(state["optimizer"], OPT)
+        tensors.update(opt_tensors)
+        rest["optimizer"] = opt_meta
+    save_bundle(path, tensors, rest)
 
 
 def load_checkpoint(path: Path) -> dict:
-    try:
-        return torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001 — any unreadable file is one user-facing error
-        raise PakeError(f"checkpoint {path}: cannot read ({type(exc).__name__}: {exc})") from exc
+    """A checkpoint of :func:`save_checkpoint` (or a KNF model file: weights, no optimiser)."""
+    tensors, meta = load_bundle(path, f"checkpoint {path}")
+    if any(k.startswith(FLOW) for k in tensors):
+        state = {**meta, "state_dict": {k[len(FLOW) :]: v for k, v in tensors.items() if k.startswith(FLOW)}}
+        if "optimizer" in meta:
+            state["optimizer"] = unflatten_optimizer(tensors, meta["optimizer"], OPT)
+        return state
+    return {**meta, "state_dict": tensors}  # a model file: its tensors are the flow's weights
 
 
 @torch.no_grad()

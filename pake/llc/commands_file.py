@@ -21,21 +21,32 @@ def _full_range(ranges: CommandRanges, name: str) -> tuple[float, float]:
 
 def load_commands(path: Path, sampler: CommandSampler) -> list[Commands]:
     """Rows of vx, vy, wz, h, roll, pitch (+ optional joint1…joint6); values must lie in the full
-    command ranges and the arm's limits. Arm joints default to the home posture."""
+    command ranges and the arm's limits. Arm joints default to the home posture, so a column of
+    any other name (a misspelt ``joint_1``) is refused rather than ignored."""
     try:
         text = path.read_text()
     except OSError as exc:
         raise PakeError(f"--commands {path}: cannot read ({exc.strerror})") from exc
+    except UnicodeDecodeError:
+        raise PakeError(f"--commands {path}: not a text file (expected CSV or JSON rows)") from None
     try:
         rows = json.loads(text) if path.suffix.lower() == ".json" else list(csv.DictReader(text.splitlines()))
     except json.JSONDecodeError as exc:
         raise PakeError(f"--commands {path}: not valid JSON ({exc})") from exc
+    except csv.Error as exc:
+        raise PakeError(f"--commands {path}: not valid CSV ({exc})") from exc
     if not isinstance(rows, list) or not rows or not all(isinstance(r, dict) for r in rows):
         raise PakeError(f"--commands {path}: expected a non-empty list of rows with columns {list(REQUIRED)}")
     spec = sampler.spec
     arm_names = spec.ref_arm_joints
+    known = [*REQUIRED, *arm_names]
     out = []
     for i, row in enumerate(rows, start=1):
+        if None in row:  # csv.DictReader: more values than the header has columns
+            raise PakeError(f"--commands {path}: row {i} has more values than the header has columns")
+        unknown = [c for c in row if c not in known]
+        if unknown:
+            raise PakeError(f"--commands {path}: row {i} has unknown column(s) {unknown}; expected {known}")
         missing = [c for c in REQUIRED if c not in row or row[c] in ("", None)]
         if missing:
             raise PakeError(f"--commands {path}: row {i} lacks column(s) {missing}")

@@ -22,6 +22,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
 
+from pake import ranges
 from pake.eval.metrics import orientation_error, position_error
 from pake.mdp.commands import CommandRanges, Commands, CommandSampler
 from pake.mdp.context import FeetTimers, StepContext, build_context
@@ -62,6 +63,14 @@ class LLCEnvConfig:
     action_clip: float = 4.0  # |a| bound of the action space
     init_joint_noise: float = 0.05  # rad, on the nominal legs at reset
     settle_s: float = 2.0  # tracking errors are averaged after this (paper Sec. IV-C)
+
+    def validate(self, key: str) -> None:
+        """Range checks before any env starts: an episode must last, and outlast its settling."""
+        ranges.positive(f"{key}.episode_s", self.episode_s)
+        ranges.between(f"{key}.settle_s", self.settle_s, 0.0, self.episode_s, high_open=True)
+        ranges.positive(f"{key}.action_scale", self.action_scale)
+        ranges.positive(f"{key}.action_clip", self.action_clip)
+        ranges.non_negative(f"{key}.init_joint_noise", self.init_joint_noise)
 
 
 class _Episodes:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 import torch
 
+from pake import ranges
 from pake.config import added_field
 from pake.kinematics import PartialChain
 from pake.kinematics.rotations import quat_to_matrix
@@ -38,6 +39,13 @@ class CommandRanges:
     arm_uniform_prob: float = added_field(0.0)
     standing_prob: float = 0.1  # share of episodes with a zero velocity command
     standing_speed: float = 0.1  # |c_vel| below this counts as standing (reward factor s)
+
+    def validate(self, key: str) -> None:
+        """Range checks before any env starts (``key``: e.g. ``env.commands``)."""
+        for name in ("arm_uniform_prob", "standing_prob"):
+            ranges.share(f"{key}.{name}", getattr(self, name))
+        ranges.non_negative(f"{key}.arm_std", self.arm_std)
+        ranges.non_negative(f"{key}.standing_speed", self.standing_speed)
 
 
 @dataclass

@@ -17,20 +17,20 @@ import torch
 from rich.progress import Progress, TaskID
 from stable_baselines3.common.callbacks import BaseCallback
 
+from pake.rl.policy_io import save_policy
+
 CHECKPOINT_DIR = "checkpoint"
 CURVE_FILE = "learning_curve.csv"
 
 
 def save_checkpoint(model, root: Path, wall_s: float, curriculum_level: int | None = None) -> None:
-    """Policy + optimiser, normaliser, step counter and curriculum level, written as one
-    directory and swapped in with a rename, so the checkpoint on disk is always a consistent set."""
+    """Policy + optimiser, normaliser (safetensors + JSON, :mod:`pake.rl.policy_io`), step
+    counter and curriculum level, written as one directory and swapped in with a rename, so the
+    checkpoint on disk is always a consistent set."""
     ck, tmp, old = root / CHECKPOINT_DIR, root / f"{CHECKPOINT_DIR}.tmp", root / f"{CHECKPOINT_DIR}.old"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
-    model.save(tmp / "model.zip")
-    env = model.get_vec_normalize_env()
-    if env is not None:
-        env.save(str(tmp / "vecnormalize.pkl"))
+    save_policy(model, model.get_vec_normalize_env(), tmp, training=True)
     state = {"num_timesteps": int(model.num_timesteps), "wall_s": wall_s}
     if curriculum_level is not None:
         state["curriculum_level"] = int(curriculum_level)

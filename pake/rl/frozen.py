@@ -1,44 +1,36 @@
-"""A trained policy (LLC or HLC) as a callable: the SB3 actor plus the observation normaliser
-saved with it, frozen — for evaluation, rendering and as the inner controller of the other one."""
+"""A trained policy (LLC or HLC) as a callable: the actor plus the observation normaliser saved
+with it, frozen — for evaluation, rendering and as the inner controller of the other one.
+Loaded from safetensors + JSON (:mod:`pake.rl.policy_io`): loading runs no code."""
 
 from __future__ import annotations
 
-import pickle
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from pake.errors import PakeError
-
-POLICY_FILE = "policy.zip"
-NORMALIZER_FILE = "vecnormalize.pkl"
+from pake.rl.policy_io import load_actor
 
 
 class FrozenPolicy:
-    """Maps (batched or single) dict observations to leg actions, deterministically by default."""
+    """Maps (batched or single) dict observations to actions, deterministically by default.
 
-    def __init__(self, model, normalizer):
-        self.model, self.normalizer = model, normalizer
-        self.model.policy.set_training_mode(False)
+    ``policy`` is an SB3 actor-critic policy module and ``normalizer`` anything with
+    ``normalize_obs`` (a saved :class:`~pake.rl.policy_io.ObsNormalizer`, or a live VecNormalize)."""
+
+    def __init__(self, policy, normalizer):
+        self.policy, self.normalizer = policy, normalizer
+        self.policy.set_training_mode(False)
 
     @classmethod
     def load(cls, directory: str | Path) -> FrozenPolicy:
-        from stable_baselines3 import PPO
-
-        d = Path(directory)
-        for name in (POLICY_FILE, NORMALIZER_FILE):
-            if not (d / name).is_file():
-                raise PakeError(f"policy {d}: missing {name}")
-        with open(d / NORMALIZER_FILE, "rb") as f:
-            normalizer = pickle.load(f)
-        normalizer.training = False
-        return cls(PPO.load(d / POLICY_FILE, device="cpu"), normalizer)
+        policy, normalizer, _ = load_actor(Path(directory))
+        return cls(policy, normalizer)
 
     def __call__(self, obs: dict[str, np.ndarray], deterministic: bool = True) -> np.ndarray:
         single = obs["actor"].ndim == 1
         batch = {k: (v[None] if single else v) for k, v in obs.items()}
         norm = self.normalizer.normalize_obs(batch)
         with torch.no_grad():
-            action, _ = self.model.policy.predict(norm, deterministic=deterministic)
+            action, _ = self.policy.predict(norm, deterministic=deterministic)
         return action[0] if single else action

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from pake import ranges
 from pake.config import added_field
+
+# Learning rates above this are nonsense for PPO's Adam updates here: the largest any profile
+# uses is 5e-4, and training diverges long before 1e-2.
+MAX_LEARNING_RATE = 1e-2
 
 
 @dataclass
@@ -35,3 +40,21 @@ class PPOConfig:
     # the main process computes the other half's actions. Same data, different interleaving, so
     # a run's figures differ from a serial one's: off for the runs it would change.
     overlap: bool = added_field(False)
+
+    def validate(self, key: str) -> None:
+        """Range checks before any env starts (``key``: where this config sits, e.g. ``ppo``)."""
+        for name in ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "checkpoint_every",
+                     "torch_threads"):  # fmt: skip
+            ranges.at_least(f"{key}.{name}", getattr(self, name), 1)
+        ranges.at_least(f"{key}.n_workers", self.n_workers, 0)
+        ranges.between(f"{key}.learning_rate", self.learning_rate, 0.0, MAX_LEARNING_RATE, low_open=True)
+        ranges.between(f"{key}.lr_final", self.lr_final, 0.0, MAX_LEARNING_RATE)
+        ranges.between(f"{key}.gamma", self.gamma, 0.0, 1.0, low_open=True)
+        ranges.share(f"{key}.gae_lambda", self.gae_lambda)
+        ranges.between(f"{key}.clip_range", self.clip_range, 0.0, 1.0, low_open=True)
+        for name in ("vf_coef", "max_grad_norm", "target_kl", "clip_obs"):
+            ranges.positive(f"{key}.{name}", getattr(self, name))
+        ranges.non_negative(f"{key}.ent_coef", self.ent_coef)
+        ranges.finite(f"{key}.log_std_init", self.log_std_init)
+        ranges.layer_sizes(f"{key}.pi", self.pi)
+        ranges.layer_sizes(f"{key}.vf", self.vf)

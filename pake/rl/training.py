@@ -17,22 +17,17 @@ def make_vec_env(
     env_fn: Callable[[int], gym.Env],
     ppo: PPOConfig,
     seed: int,
-    norm_path: Path | None = None,
     batch_fn: Callable[[list[int]], gym.Env] | None = None,
 ):
-    """The batched vector env under a VecNormalize (fresh, or with saved statistics); with
-    ``batch_fn`` each worker steps its envs as batch envs (see :mod:`pake.rl.vec_env`), two of
-    them when ``ppo.overlap`` double-buffers the rollouts."""
+    """The batched vector env under a fresh VecNormalize (:func:`resume_model` loads saved
+    statistics into it); with ``batch_fn`` each worker steps its envs as batch envs (see
+    :mod:`pake.rl.vec_env`), two of them when ``ppo.overlap`` double-buffers the rollouts."""
     from stable_baselines3.common.vec_env import VecNormalize
 
     from pake.rl.vec_env import BatchedSubprocVecEnv
 
     venv = BatchedSubprocVecEnv(env_fn, ppo.n_envs, ppo.n_workers, batch_fn, two_part=ppo.overlap)
     venv.seed(seed)
-    if norm_path is not None:
-        norm = VecNormalize.load(str(norm_path), venv)
-        norm.training, norm.gamma = True, ppo.gamma  # the return scale follows this run's discount
-        return norm
     return VecNormalize(venv, norm_obs=True, norm_reward=ppo.norm_reward, clip_obs=ppo.clip_obs, gamma=ppo.gamma)
 
 
@@ -72,24 +67,14 @@ def build_model(ppo: PPOConfig, seed: int, venv, tb_dir: Path | None):
     )
 
 
-def load_model(path: Path, venv, tb_dir: Path | None, overlap: bool, ppo: PPOConfig | None = None):
-    """A saved PPO continuing on ``venv``, with double-buffered rollouts or not (``overlap``);
-    with ``ppo``, its rollout/update settings are applied (fine-tuning a policy trained elsewhere)."""
-    custom = {}
-    if ppo is not None:
-        lr0, lr1 = ppo.learning_rate, ppo.lr_final
-        custom = {
-            "learning_rate": lambda f: lr1 + (lr0 - lr1) * f,
-            "n_steps": ppo.n_steps,
-            "batch_size": ppo.batch_size,
-            "n_epochs": ppo.n_epochs,
-            "gamma": ppo.gamma,
-            "gae_lambda": ppo.gae_lambda,
-            "ent_coef": ppo.ent_coef,
-            "target_kl": ppo.target_kl,
-        }
-    model = _algorithm(overlap).load(path, env=venv, device="cpu", custom_objects=custom)
-    model.tensorboard_log = str(tb_dir) if tb_dir is not None else None
+def resume_model(directory: Path, venv, tb_dir: Path | None, ppo: PPOConfig, seed: int):
+    """A saved policy (actor, critic, optimiser, normaliser statistics, step counter) continuing
+    on ``venv`` under this run's PPO settings: SB3's PPO is built from ``ppo`` and the saved
+    tensors are loaded into it (:func:`pake.rl.policy_io.restore_training`; no unpickling)."""
+    from pake.rl.policy_io import restore_training
+
+    model = build_model(ppo, seed, venv, tb_dir)
+    restore_training(model, venv, directory)
     return model
 
 

@@ -77,15 +77,20 @@ def _floats(text: str | None, default: tuple[float, ...], what: str, path: Path)
     return values
 
 
-def load_urdf(path: str | Path) -> Urdf:
-    """Parse a URDF file; raise :class:`PakeError` naming the file on any malformation."""
-    path = Path(path)
+def parse_urdf_xml(path: Path) -> ET.Element:
+    """The URDF's root element; a missing or malformed file is one error naming it."""
     try:
-        root = ET.parse(path).getroot()
+        return ET.parse(path).getroot()
     except FileNotFoundError as exc:
         raise PakeError(f"{path}: URDF file not found") from exc
     except ET.ParseError as exc:
         raise PakeError(f"{path}: URDF does not parse ({exc})") from exc
+
+
+def load_urdf(path: str | Path) -> Urdf:
+    """Parse a URDF file; raise :class:`PakeError` naming the file on any malformation."""
+    path = Path(path)
+    root = parse_urdf_xml(path)
     if root.tag != "robot":
         raise PakeError(f"{path}: URDF root element is <{root.tag}>, expected <robot>")
 

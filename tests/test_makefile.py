@@ -1,0 +1,55 @@
+"""The Makefile DAG with an ARTIFACTS path holding a space: every stage gets the path as one
+argument and the ids from the stamps. A stand-in ``pake`` records its arguments and writes the
+stamp, so the whole `make all` takes a fraction of a second."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import pytest
+from helpers import REPO
+
+FAKE_PAKE = """#!/bin/sh
+# one line per call: the arguments separated by '|', so that a split argument shows
+log="$(dirname "$0")/calls.log"
+printf '%s|' "$@" >> "$log"; echo >> "$log"
+while [ $# -gt 0 ]; do
+  if [ "$1" = "--stamp" ]; then mkdir -p "$(dirname "$2")"; echo smoke-0123456789 > "$2"; fi
+  shift
+done
+"""
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="needs GNU make")
+def test_make_all_with_a_space_in_the_artifacts_path(tmp_path):
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    (bin_dir / ".installed").touch()  # newer than pyproject.toml: make creates no venv
+    pake = bin_dir / "pake"
+    pake.write_text(FAKE_PAKE)
+    pake.chmod(0o755)
+    artifacts = tmp_path / "my artifacts"
+    proc = subprocess.run(
+        ["make", "-C", str(REPO), "all", "PROFILE=smoke", f"ARTIFACTS={artifacts}", f"BIN={bin_dir}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 0, proc.stderr
+    calls = [line.split("|")[:-1] for line in (bin_dir / "calls.log").read_text().splitlines()]
+    assert [c[0] for c in calls] == ["gen-dataset", "train-knf", "train-llc", "train-hlc", "evaluate"]
+    for call in calls:
+        assert call[call.index("--artifacts-dir") + 1] == str(artifacts)
+        assert call[call.index("--stamp") + 1].startswith(f"{artifacts}/.stamps/smoke/")
+    assert calls[1][calls[1].index("--dataset") + 1] == "smoke-0123456789"
+    assert calls[3][calls[3].index("--knf") + 1] == calls[3][calls[3].index("--llc") + 1] == "smoke-0123456789"
+    for stage in ("dataset", "knf", "llc", "hlc", "report"):
+        assert (artifacts / ".stamps" / "smoke" / stage).read_text() == "smoke-0123456789\n"
+    again = subprocess.run(
+        ["make", "-C", str(REPO), "all", "PROFILE=smoke", f"ARTIFACTS={artifacts}", f"BIN={bin_dir}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert again.returncode == 0 and len((bin_dir / "calls.log").read_text().splitlines()) == len(calls)

@@ -1,0 +1,156 @@
+"""Policies on disk as safetensors + JSON: a round trip reproduces the live policy exactly, a
+training continues from the saved state, and no pickle is ever read."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+from pake.errors import PakeError
+from pake.rl.frozen import FrozenPolicy
+from pake.rl.policy_io import POLICY_JSON, POLICY_TENSORS, TRAINING_TENSORS, load_actor, save_policy
+from pake.rl.ppo_config import PPOConfig
+
+
+class _Env:
+    """A tiny dict-observation env for SB3 (no simulator): enough to build and train a PPO."""
+
+    def __init__(self):
+        import gymnasium as gym
+
+        class Env(gym.Env):
+            observation_space = spaces.Dict(
+                {
+                    "actor": spaces.Box(-np.inf, np.inf, (5,), np.float32),
+                    "critic": spaces.Box(-np.inf, np.inf, (7,), np.float32),
+                }
+            )
+            action_space = spaces.Box(-4.0, 4.0, (3,), np.float32)
+
+            def reset(self, *, seed=None, options=None):
+                super().reset(seed=seed)
+                return self._obs(), {}
+
+            def _obs(self):
+                return {
+                    k: self.np_random.normal(2.0, 3.0, s.shape).astype(np.float32)
+                    for k, s in self.observation_space.items()
+                }
+
+            def step(self, action):
+                return self._obs(), float(-np.sum(np.square(action))), False, False, {}
+
+        self.cls = Env
+
+
+def make_model(seed: int = 0):
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from pake.rl.training import build_model
+
+    env_cls = _Env().cls
+    venv = VecNormalize(DummyVecEnv([env_cls, env_cls]), norm_obs=True, norm_reward=True, clip_obs=10.0)
+    ppo = PPOConfig(n_envs=2, n_steps=32, batch_size=32, n_epochs=2, pi=(16, 8), vf=(16, 8))
+    return build_model(ppo, seed, venv, None), venv, ppo
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    model, venv, ppo = make_model()
+    model.learn(128)
+    d = tmp_path_factory.mktemp("policy")
+    save_policy(model, venv, d, training=True)
+    return model, venv, ppo, d
+
+
+def test_saved_policy_acts_exactly_as_the_live_one(trained):
+    model, venv, _, d = trained
+    frozen, live = FrozenPolicy.load(d), FrozenPolicy(model.policy, venv)
+    rng = np.random.default_rng(1)
+    obs = {
+        "actor": rng.normal(2, 3, (64, 5)).astype(np.float32),
+        "critic": rng.normal(2, 3, (64, 7)).astype(np.float32),
+    }
+    np.testing.assert_array_equal(frozen(obs), live(obs))
+    one = {k: v[0] for k, v in obs.items()}
+    np.testing.assert_array_equal(frozen(one), live(one))
+
+
+def test_inference_part_holds_no_critic_and_training_part_is_optional(trained, tmp_path):
+    model, venv, _, d = trained
+    from safetensors.torch import load_file
+
+    assert not any(k.startswith(("mlp_extractor.value_net", "value_net")) for k in load_file(str(d / POLICY_TENSORS)))
+    save_policy(model, venv, tmp_path, training=False)
+    assert not (tmp_path / TRAINING_TENSORS).exists()
+    load_actor(tmp_path)  # inference needs nothing else
+
+
+def test_a_training_continues_from_the_saved_state(trained):
+    from pake.rl.training import resume_model
+
+    model, venv, ppo, d = trained
+    _, venv2, _ = make_model(seed=5)
+    again = resume_model(d, venv2, None, ppo, seed=5)
+    assert again.num_timesteps == model.num_timesteps
+    for (k, a), b in zip(model.policy.state_dict().items(), again.policy.state_dict().values()):
+        assert torch.equal(a, b), k
+    opt_a, opt_b = model.policy.optimizer.state_dict(), again.policy.optimizer.state_dict()
+    for i, entry in opt_a["state"].items():
+        for name, value in entry.items():
+            assert torch.equal(value, opt_b["state"][i][name]), (i, name)
+    np.testing.assert_array_equal(venv.obs_rms["actor"].mean, venv2.obs_rms["actor"].mean)
+    assert venv.ret_rms.var == venv2.ret_rms.var and venv.obs_rms["critic"].count == venv2.obs_rms["critic"].count
+    again.learn(64, reset_num_timesteps=False)  # and it trains on
+
+
+class _Payload:
+    """Unpickling this writes a marker file: what a crafted artifact would do."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (str(self.marker), "w"))
+
+
+def test_pickle_payloads_beside_a_policy_are_never_read(trained, tmp_path):
+    """Old-format files carrying a payload (vecnormalize.pkl, policy.zip) beside a valid policy
+    are ignored; alone, they are refused with one line. The marker file is never created."""
+    import shutil
+
+    _, _, _, d = trained
+    marker = tmp_path / "pwned"
+    policy = tmp_path / "p"
+    shutil.copytree(d, policy)
+    for name in ("vecnormalize.pkl", "policy.zip"):
+        (policy / name).write_bytes(pickle.dumps(_Payload(marker)))
+    FrozenPolicy.load(policy)
+    assert not marker.exists()
+    for name in (POLICY_JSON, POLICY_TENSORS, TRAINING_TENSORS):
+        (policy / name).unlink()
+    with pytest.raises(PakeError, match="old pickle-based format"):
+        FrozenPolicy.load(policy)
+    assert not marker.exists()
+
+
+def test_damaged_files_are_one_line_errors(trained, tmp_path):
+    import shutil
+
+    _, _, _, d = trained
+    shutil.copytree(d, tmp_path / "p")
+    p = tmp_path / "p"
+    (p / POLICY_TENSORS).write_bytes(b"\x00" * 64)
+    with pytest.raises(PakeError, match="cannot read policy.safetensors"):
+        FrozenPolicy.load(p)
+    shutil.copy2(d / POLICY_TENSORS, p / POLICY_TENSORS)
+    meta = json.loads((p / POLICY_JSON).read_text())
+    meta["net"]["pi"] = [32, 8]
+    (p / POLICY_JSON).write_text(json.dumps(meta))
+    with pytest.raises(PakeError, match="do not fit the network"):
+        FrozenPolicy.load(p)
