@@ -21,7 +21,12 @@ def train_hlc(
     set_: o.Set = None,
     force: o.Force = False,
     stamp: o.Stamp = None,
-    resume: Annotated[bool, typer.Option("--resume", help="Continue after the last finished half-phase.")] = False,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume", help="Continue after the last finished half-phase (what every rerun does; --force starts over)."
+        ),
+    ] = False,
 ) -> None:
     """Train the HLC in the KNF latent space (z = 0.7·tanh(a)) and fine-tune the LLC with it.
 

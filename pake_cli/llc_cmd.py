@@ -23,7 +23,11 @@ def train_llc(
     force: o.Force = False,
     stamp: o.Stamp = None,
     resume: Annotated[
-        bool, typer.Option("--resume", help="Continue from the last checkpoint of an interrupted run (same config).")
+        bool,
+        typer.Option(
+            "--resume",
+            help="Continue an interrupted run (what every rerun of the same config does; --force starts over).",
+        ),
     ] = False,
     init_from: Annotated[
         Optional[str],

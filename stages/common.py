@@ -204,6 +204,13 @@ class StageRun:
         return time.perf_counter() - self.t0
 
 
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` so that a reader sees the old or the new content, never a torn one."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 def pretrained_dirs(store: ArtifactStore) -> list[Path]:
     """Where shipped artifacts live: ``<artifacts>/pretrained`` and the repository's ``artifacts/pretrained``."""
     dirs = [store.root / "pretrained", REPO_ROOT / "artifacts" / "pretrained"]

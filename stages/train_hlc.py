@@ -7,8 +7,8 @@ collaboratively achieve the same goal". LLC first because the pretrained LLC has
 targets near the home posture (Sec. III-C.1) and falls often under the KNF's whole-workspace
 references; the HLC learns on an LLC that has adapted to them, and the last half-phase leaves
 the HLC trained against the final LLC. ``order`` swaps the two. The artifact holds the HLC
-(``hlc/``) and the fine-tuned LLC (``llc/``). ``--resume`` continues after the last finished
-half-phase.
+(``hlc/``) and the fine-tuned LLC (``llc/``). Rerunning the same command continues after the
+last finished half-phase (with or without ``--resume``; only ``--force`` starts over).
 """
 
 from __future__ import annotations
@@ -27,14 +27,14 @@ from pake.config import to_dict
 from pake.errors import PakeError
 from pake.hlc.env import HLCEnvConfig, SystemEnv
 from pake.llc.env import LLCEnvConfig
-from pake.rl.callbacks import CHECKPOINT_DIR
+from pake.rl.callbacks import CHECKPOINT_DIR, curve_rows, keep_curve_rows
 from pake.rl.curves import plot_run
 from pake.rl.frozen import FrozenPolicy
 from pake.rl.policy_io import POLICY_FILES, POLICY_JSON, TRAINING_TENSORS, save_policy
 from pake.rl.ppo_config import PPOConfig
 from pake.rl.training import build_model, make_vec_env, resume_model, train
 from pake.robot import DEFAULT_SPEC, load_spec
-from stages.common import StageOptions, StageRun, resolve_config, summary_table
+from stages.common import StageOptions, StageRun, resolve_config, summary_table, write_atomic
 
 KIND = "hlc"
 # HLC-large is the paper's network (same as the LLC, Sec. III-D.1); HLC-small a quarter of it.
@@ -136,10 +136,13 @@ def check_llc_env(env: LLCEnvConfig, llc_art: Artifact) -> None:
 
 
 def _state(root: Path) -> dict:
+    """The finished half-phases (written atomically, so a readable file is a whole one)."""
     try:
         return json.loads((root / STATE_FILE).read_text())
     except FileNotFoundError:
         return {"done": []}
+    except json.JSONDecodeError:
+        raise PakeError(f"{root / STATE_FILE}: not valid JSON; --force starts the HLC training over") from None
 
 
 def _save_policy(model, venv, directory: Path) -> None:
@@ -163,14 +166,17 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
     if (done := stage.existing()) is not None:
         stage.console.print(f"[green]hlc {stage.id} is up to date[/] ({done.path}); --force retrains it")
         return done
-    root = stage.begin(fresh=not resume).dir
-    state = _state(root) if resume else {"done": []}
+    # A rerun continues after the last finished half-phase whatever the flags; only --force starts over.
+    root = stage.begin(fresh=opts.force).dir
+    state = _state(root)
     hlc_dir, llc_dir = root / "hlc", root / "llc"
     if not llc_dir.exists() or not state["done"]:
         shutil.rmtree(llc_dir, ignore_errors=True)
         llc_dir.mkdir()
         for name in (*POLICY_FILES, TRAINING_TENSORS):
             shutil.copy2(llc_art.path / name, llc_dir / name)
+    for part in cfg.order:  # no curve keeps rows of a half-phase that was killed
+        keep_curve_rows(root / f"learning_curve_{part}.csv", state.get("curve_rows", {}).get(part, 0))
     torch.set_num_threads(cfg.hlc_ppo.torch_threads)
     env_fn = functools.partial(make_system_env, cfg.robot, cfg.env, str(knf_art.path), str(store.root))
     summaries: dict[str, dict] = {}
@@ -189,6 +195,7 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
                     fn = functools.partial(env_fn, str(llc_dir), None, "hlc")
                 else:
                     fn = functools.partial(env_fn, None, str(hlc_dir) if has_hlc else None, "llc")
+                curve = root / f"learning_curve_{part}.csv"
                 stage.log(f"phase {phase + 1}/{cfg.phases}: training the {part.upper()} for {steps:,} steps")
                 venv = make_vec_env(fn, p, seed, batch_fn=fn)
                 try:
@@ -208,7 +215,7 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
                         f"phase{phase + 1}-{part}",
                         "hlc_episode",
                         log=stage.log,
-                        curve=f"learning_curve_{part}.csv",
+                        curve=curve.name,
                         seed=seed,
                     )
                     _save_policy(model, venv, hlc_dir if part == "hlc" else llc_dir)
@@ -218,7 +225,8 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
                 summaries[part] = cb.summary()
                 state["done"].append(key)
                 state["wall_s"] = wall
-                (root / STATE_FILE).write_text(json.dumps(state))
+                state.setdefault("curve_rows", {})[part] = curve_rows(curve)
+                write_atomic(root / STATE_FILE, json.dumps(state))
     shutil.rmtree(root / CHECKPOINT_DIR, ignore_errors=True)  # the saved policies supersede it
     if list(root.glob("learning_curve*.csv")):
         plot_run(root)

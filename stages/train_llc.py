@@ -2,8 +2,9 @@
 
 SB3 PPO with the asymmetric actor-critic on :class:`pake.llc.env.LLCEnv`, vectorised as one
 worker process per core stepping a batch of envs; observation (and reward) normalisation is
-saved with the policy. Checkpoints land in the artifact's partial directory; ``--resume``
-continues the step counter, the curriculum and the learning curve from the last one.
+saved with the policy. Checkpoints land in the artifact's partial directory; rerunning the same
+command continues the step counter, the curriculum and the learning curve from the last one
+(with or without ``--resume``; only ``--force`` starts over).
 """
 
 from __future__ import annotations
@@ -23,13 +24,22 @@ from pake.llc.env import LLCEnv, LLCEnvConfig
 from pake.mdp.curriculum import passes_gate
 from pake.rl.callbacks import CHECKPOINT_DIR, CURVE_FILE, load_checkpoint_state, save_checkpoint, truncate_curve
 from pake.rl.curves import plot_run
-from pake.rl.policy_io import save_policy
+from pake.rl.policy_io import POLICY_JSON, save_policy
 from pake.rl.ppo_config import PPOConfig
 from pake.rl.training import build_model, make_vec_env, resume_model, train
 from pake.robot import DEFAULT_SPEC, load_spec
-from stages.common import StageOptions, StageRun, note_other_robot, pretrained_dirs, resolve_config, summary_table
+from stages.common import (
+    StageOptions,
+    StageRun,
+    note_other_robot,
+    pretrained_dirs,
+    resolve_config,
+    summary_table,
+    write_atomic,
+)
 
 KIND = "llc"
+SUMMARY_FILE = "train_summary.json"  # written last: with the final policy, the run is finished
 
 
 @dataclass
@@ -226,17 +236,20 @@ def run_leg(opts: StageOptions, resume: bool = False, init_from: str | None = No
     if (done := stage.existing() or stage.shipped()) is not None:
         stage.console.print(f"[green]llc {stage.id} is up to date[/] ({done.path}); --force retrains it")
         return done
-    builder = stage.begin(fresh=not resume)
+    # A rerun continues whatever it finds (its own partial run, or a shipped one); only --force
+    # starts over. ``resume`` is kept for the CLI's --resume, which is now what every rerun does.
+    builder = stage.begin(fresh=opts.force)
     root = builder.dir
-    state = load_checkpoint_state(root) if resume else None
-    if resume and state is None and (shipped := stage.shipped_partial()) is not None:
+    if (finished := finished_metrics(root)) is not None:  # killed between the last save and the commit
+        stage.log("the partial run had finished: committing it")
+        return finish(stage, root, finished)
+    state = load_checkpoint_state(root)
+    if state is None and not opts.force and (shipped := stage.shipped_partial()) is not None:
         shutil.copytree(shipped, root, dirs_exist_ok=True)
         state = load_checkpoint_state(root)
-        stage.log(f"--resume: continuing the run shipped in {shipped}")
-    if resume and state is None:
-        stage.log(
-            f"--resume: no checkpoint in the partial directory; starting from {'--init-from' if init else 'scratch'}"
-        )
+        stage.log(f"continuing the run shipped in {shipped}")
+    if state is None:
+        stage.log(f"no checkpoint in the partial directory; starting from {'--init-from' if init else 'scratch'}")
     torch.set_num_threads(cfg.ppo.torch_threads)
     p = cfg.ppo
     batch = p.n_envs * p.n_steps
@@ -298,20 +311,33 @@ def run_leg(opts: StageOptions, resume: bool = False, init_from: str | None = No
         save_policy(model, venv, root, training=True)
     finally:
         venv.close()
-    summary = cb.summary()
     metrics = {
         "env_steps": int(model.num_timesteps),
         "wall_s": round(cb.wall_s, 1),
         "curriculum": cb.curriculum(cb.level),
         "curriculum_level": cb.level,
-        **summary,
+        **cb.summary(),
     }
-    (root / "train_summary.json").write_text(json.dumps(metrics, indent=2))
-    shutil.rmtree(ck, ignore_errors=True)  # the final policy supersedes it
+    write_atomic(root / SUMMARY_FILE, json.dumps(metrics, indent=2))
+    return finish(stage, root, metrics)
+
+
+def finished_metrics(root) -> dict | None:
+    """The metrics of a run whose final policy and summary are saved (it is only left to commit)."""
+    try:
+        return json.loads((root / SUMMARY_FILE).read_text()) if (root / POLICY_JSON).is_file() else None
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+def finish(stage: StageRun, root, metrics: dict) -> Artifact:
+    """Drop the checkpoint (the final policy supersedes it), plot the curve and commit. Every step
+    is safe to repeat, so a run killed anywhere in here is committed by the next rerun."""
+    shutil.rmtree(root / CHECKPOINT_DIR, ignore_errors=True)
     if (root / CURVE_FILE).exists():
         plot_run(root)
     art = stage.commit(metrics)
     rows = {"artifact": str(art.path), "env steps": metrics["env_steps"], "wall time [s]": metrics["wall_s"]}
-    rows.update({k: v for k, v in summary.items() if not k.startswith("term_")})
+    rows.update({k: v for k, v in metrics.items() if k.startswith(("err_", "fall", "reward"))})
     stage.console.print(summary_table(f"train-llc {art.id}", rows))
     return art

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import shutil
 from pathlib import Path
 
@@ -181,3 +182,39 @@ def test_render_hlc_draws_the_whole_system(pipeline, tmp_path):
     assert Image.open(gif).n_frames == 2  # 0.2 s at 10 frames/s: plays in real time
     with pytest.raises(PakeError, match="--out"):
         render_hlc(hlc.id, ArtifactStore(root), str(SPEC.path), tmp_path / "h.avi", 0.2, 10, 0)
+
+
+def test_a_plain_rerun_continues_after_the_last_finished_half_phase(pipeline, tmp_path, monkeypatch):
+    """Interrupted in its second half-phase, train-hlc keeps the first: the same command (no
+    --resume) trains only what is left, and no curve keeps rows of the killed half-phase."""
+    root, knf, llc, _ = pipeline
+    for art in (knf, llc):
+        shutil.copytree(art.path, tmp_path / art.kind / art.id)
+    ds_id = knf.manifest["inputs"]["dataset"]["id"]
+    shutil.copytree(root / "dataset" / ds_id, tmp_path / "dataset" / ds_id)
+    calls = {"n": 0}
+    orig = train_hlc.train
+
+    def interrupt_second(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return orig(*args, **kwargs)
+
+    monkeypatch.setattr(train_hlc, "train", interrupt_second)
+    with pytest.raises(KeyboardInterrupt):
+        train_hlc.run(opts(tmp_path), knf.id, llc.id)
+    partial = next((tmp_path / "hlc").glob(".partial-*"))
+    assert len(json.loads((partial / train_hlc.STATE_FILE).read_text())["done"]) == 1
+    monkeypatch.setattr(train_hlc, "train", orig)
+    calls["n"] = 0
+    llc_curve = partial / "learning_curve_llc.csv"
+    rows = llc_curve.read_text().splitlines()
+    llc_curve.write_text("\n".join([*rows, rows[-1]]) + "\n")  # as a killed LLC half-phase would leave
+    hlc_curve = partial / "learning_curve_hlc.csv"
+    hlc_curve.write_text(rows[0] + "\n" + rows[-1] + "\n")  # a row of the half-phase that was killed
+    art = train_hlc.run(opts(tmp_path), knf.id, llc.id)
+    assert not art.verify()
+    assert (art.path / "learning_curve_llc.csv").read_text().splitlines() == rows  # the finished half-phase's rows only
+    log = (art.path / "log.txt").read_text()
+    assert log.count("phase 1/") == 3  # the finished half-phase is not trained again

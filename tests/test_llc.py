@@ -268,12 +268,13 @@ def interrupted_run(tmp_path, monkeypatch):
     return next((tmp_path / "llc").glob(".partial-*"))
 
 
-def test_resume_continues_the_step_counter_and_curriculum(tmp_path, monkeypatch):
+def test_a_plain_rerun_continues_the_step_counter_and_curriculum(tmp_path, monkeypatch):
+    """The Ctrl-C hint ("rerun the same command") is true: no --resume needed."""
     partial = interrupted_run(tmp_path, monkeypatch)
     state = json.loads((partial / "checkpoint" / "state.json").read_text())
     assert state["num_timesteps"] == 128  # checkpointed after the first update, not mid-iteration
     assert state["curriculum_level"] == 1
-    art = train_llc.run(opts(tmp_path, *THREE), resume=True)
+    art = train_llc.run(opts(tmp_path, *THREE))
     assert art.metrics["curriculum_level"] == 3
     assert art.metrics["env_steps"] == 384
     rows = (art.path / "learning_curve.csv").read_text().splitlines()
@@ -369,6 +370,21 @@ def test_vec_env_reports_a_worker_failure_instead_of_hanging():
         BatchedSubprocVecEnv(_broken_env, 2, 2)
 
 
+def test_a_run_killed_before_its_commit_is_committed_by_the_rerun(smoke_llc, tmp_path):
+    """Killed after the final policy and summary were saved (and the checkpoint dropped) but before
+    the commit: the rerun commits what is there and trains nothing; --force starts over."""
+    root, art = smoke_llc
+    o = opts(tmp_path)
+    partial = ArtifactStore(tmp_path).partial_dir("llc", art.id)
+    shutil.copytree(art.path, partial)
+    (partial / "manifest.json").unlink()
+    got = train_llc.run(o)
+    assert got.id == art.id and got.metrics["env_steps"] == art.metrics["env_steps"]
+    assert "the partial run had finished: committing it" in (got.path / "log.txt").read_text()
+    forced = train_llc.run(opts(tmp_path, force=True))
+    assert "the partial run had finished" not in (forced.path / "log.txt").read_text()
+
+
 def test_resume_picks_up_a_shipped_partial_run(tmp_path, monkeypatch):
     """A partial run copied to ``pretrained/llc-partial-<id>`` (as the repository ships one)
     continues on another machine with --resume."""
@@ -414,6 +430,19 @@ def test_a_profile_with_legs_continues_its_first_run(smoke_llc, tmp_path, monkey
     shutil.copytree(art.path, fresh / "pretrained" / "llc-smoke")
     assert train_llc.run(opts(fresh)).id == art.id
     assert [d.name for d in (fresh / "llc").iterdir()] == [art.id]
+
+
+def test_a_leg_naming_its_init_starts_from_that_llc_and_skips_the_legs_before(smoke_llc, tmp_path, monkeypatch):
+    """A leg with ``init`` continues the named LLC (here shipped, as the 2020 robot's LLC is):
+    none of the legs before it is trained, and its input is that LLC."""
+    root, base = smoke_llc
+    shutil.copytree(base.path, tmp_path / "pretrained" / "llc-older")
+    monkeypatch.setitem(
+        train_llc.LEGS, "smoke", [{"ppo.total_timesteps": 384}, {"init": base.id, "ppo.total_timesteps": 512}]
+    )
+    art = train_llc.run(opts(tmp_path, force=False))
+    assert art.manifest["inputs"]["init"]["id"] == base.id and art.metrics["env_steps"] == 512
+    assert [d.name for d in (tmp_path / "llc").iterdir() if not d.name.startswith(".")] == [art.id]
 
 
 def test_the_local_profiles_last_leg_is_shipped_or_continues_a_shipped_llc(tmp_path):

@@ -66,6 +66,25 @@ def truncate_curve(path: Path, max_steps: int) -> None:
         csv.writer(f).writerows(kept)
 
 
+def curve_rows(path: Path) -> int:
+    """Data rows of a learning curve (0 if there is none yet)."""
+    if not path.exists():
+        return 0
+    with open(path, newline="") as f:
+        return max(sum(1 for r in csv.reader(f) if r) - 1, 0)
+
+
+def keep_curve_rows(path: Path, n: int) -> None:
+    """Keep the first ``n`` data rows: drop what a killed training appended after its last save."""
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        rows = [r for r in csv.reader(f) if r]
+    if len(rows) - 1 > n:
+        with open(path, "w", newline="") as f:
+            csv.writer(f).writerows(rows[: n + 1])
+
+
 class RolloutThreads(BaseCallback):
     """One torch thread while collecting rollouts, the configured number while updating.
 

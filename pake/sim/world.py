@@ -109,7 +109,6 @@ class SimWorld:
         self.foot_ids = [self.robot.link_index(f) for f in spec.feet]
         self.ee_id = self.robot.link_index(spec.ee_link)
         self.fall_ids = {self.robot.link_index(n) for n in spec.fall_contact}
-        self.arm_collision_ids = {self.robot.link_index(n) for n in spec.self_collision_arm}
         self.kp = np.concatenate([np.full(len(spec.legs), spec.legs_kp), spec.arm_kp])
         self.kd = np.concatenate([np.full(len(spec.legs), spec.legs_kd), spec.arm_kd])
         self.effort = np.concatenate([spec.legs_effort, spec.arm_effort])
