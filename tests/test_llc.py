@@ -6,6 +6,7 @@ import functools
 import io
 import json
 import shutil
+import signal
 from dataclasses import replace
 
 import numpy as np
@@ -509,3 +510,37 @@ def test_init_from_carries_an_llc_over_to_a_corrected_robot(smoke_llc, tmp_path)
     out = Console(file=io.StringIO(), width=200)
     res = evaluate(str(old.path), ArtifactStore(tmp_path), str(SPEC.path), 2, 0, 1, None, tmp_path / "e", out)
     assert res["episodes"] == 2 and "another version of the robot" in out.file.getvalue()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
+def test_a_killed_train_llc_process_continues_on_the_plain_rerun(tmp_path, sig):
+    """A real `pake train-llc` process group killed (SIGKILL, or Ctrl-C's SIGINT) after its first
+    checkpoint: the same command, without --resume, keeps that progress and finishes, verified."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    sets = [*SMOKE, "ppo.total_timesteps=1024", "ppo.checkpoint_every=1"]
+    args = [sys.executable, "-m", "pake_cli.main", "train-llc", "--profile", "smoke", "--artifacts-dir", str(tmp_path)]
+    args += [a for s in sets for a in ("--set", s)]
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen(
+        args, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    state, deadline = None, time.time() + 120
+    try:
+        while time.time() < deadline and proc.poll() is None and state is None:
+            found = list((tmp_path / "llc").glob(".partial-*/checkpoint/state.json"))
+            state = json.loads(found[0].read_text()) if found else None
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, sig)
+        proc.wait(timeout=60)
+    assert state is not None and 0 < state["num_timesteps"] < 1024, state
+    done = subprocess.run(args, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    (art,) = [d for d in (tmp_path / "llc").iterdir() if not d.name.startswith(".")]
+    log = (art / "log.txt").read_text()
+    assert "resuming from step" in log and "starting from scratch" not in log.split("resuming from step")[-1]
+    assert ArtifactStore(tmp_path).load(art.name, "llc").metrics["env_steps"] == 1024
