@@ -113,3 +113,13 @@ def chunk_file(art_dir: Path, array: str = "q", shard: int = 0) -> Path:
 
     rels = ds.chunk_files(zarr.open_group(art_dir / ds.ZARR_DIR, mode="r"), shard)
     return art_dir / rels[("q", "pose").index(array)]
+
+
+class Payload:
+    """Unpickling this creates ``marker``: what a crafted artifact's pickle would do (any code)."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (str(self.marker), "w"))

@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-from helpers import REPO
+from helpers import REPO, Payload
 from rich.console import Console
 
 from pake.artifacts import ArtifactStore
@@ -544,3 +544,52 @@ def test_a_killed_train_llc_process_continues_on_the_plain_rerun(tmp_path, sig):
     log = (art / "log.txt").read_text()
     assert "resuming from step" in log and "starting from scratch" not in log.split("resuming from step")[-1]
     assert ArtifactStore(tmp_path).load(art.name, "llc").metrics["env_steps"] == 1024
+
+
+def test_a_crafted_shipped_llc_with_pickle_payloads_runs_nothing(smoke_llc, tmp_path):
+    """A shipped artifact with the right id whose policy is a pickle payload, with every hash in
+    its manifest matching: it may install (its hashes are right), but nothing ever unpickles it;
+    using it is a one-line refusal and the marker file is never created."""
+    import pickle
+
+    from pake.artifacts.identity import MANIFEST_HASH, manifest_hash
+    from pake.artifacts.store import file_sha256
+    from stages.eval_llc import evaluate
+
+    root, art = smoke_llc
+    marker = tmp_path / "pwned"
+    crafted = tmp_path / "pretrained" / "llc-crafted"
+    shutil.copytree(art.path, crafted)
+    for name in ("policy.json", "policy.safetensors", "training.safetensors"):
+        (crafted / name).unlink()
+    for name in ("policy.zip", "vecnormalize.pkl"):
+        (crafted / name).write_bytes(pickle.dumps(Payload(marker)))
+    m = json.loads((crafted / "manifest.json").read_text())
+    m["files"] = {
+        k: v for k, v in m["files"].items() if k not in ("policy.json", "policy.safetensors", "training.safetensors")
+    }
+    for name in ("policy.zip", "vecnormalize.pkl"):
+        m["files"][name] = {"sha256": file_sha256(crafted / name), "size": (crafted / name).stat().st_size}
+    m[MANIFEST_HASH] = manifest_hash(m)
+    (crafted / "manifest.json").write_text(json.dumps(m))
+    got = train_llc.run(opts(tmp_path))  # installed by id: its files are what its manifest says
+    assert got.id == art.id and not marker.exists()
+    with pytest.raises(PakeError, match="old pickle-based format"):
+        evaluate(
+            got.id, ArtifactStore(tmp_path), str(SPEC.path), 2, 0, 1, None, tmp_path / "e", Console(file=io.StringIO())
+        )
+    assert not marker.exists()
+
+
+def test_a_knf_pt_payload_is_refused_unopened(tmp_path):
+    """A bare ``knf.pt`` (the old torch.save format) carrying a payload is refused in one line."""
+    import pickle
+
+    from pake.knf.decode import Knf
+
+    marker = tmp_path / "pwned"
+    bad = tmp_path / "knf.pt"
+    bad.write_bytes(pickle.dumps(Payload(marker)))
+    with pytest.raises(PakeError, match="old torch.save format"):
+        Knf.load(bad, tmp_path)
+    assert not marker.exists()

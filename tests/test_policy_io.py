@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
+from helpers import Payload
 
 from pake.errors import PakeError
 from pake.rl.frozen import FrozenPolicy
@@ -109,16 +110,6 @@ def test_a_training_continues_from_the_saved_state(trained):
     again.learn(64, reset_num_timesteps=False)  # and it trains on
 
 
-class _Payload:
-    """Unpickling this writes a marker file: what a crafted artifact would do."""
-
-    def __init__(self, marker):
-        self.marker = marker
-
-    def __reduce__(self):
-        return (open, (str(self.marker), "w"))
-
-
 def test_pickle_payloads_beside_a_policy_are_never_read(trained, tmp_path):
     """Old-format files carrying a payload (vecnormalize.pkl, policy.zip) beside a valid policy
     are ignored; alone, they are refused with one line. The marker file is never created."""
@@ -129,7 +120,7 @@ def test_pickle_payloads_beside_a_policy_are_never_read(trained, tmp_path):
     policy = tmp_path / "p"
     shutil.copytree(d, policy)
     for name in ("vecnormalize.pkl", "policy.zip"):
-        (policy / name).write_bytes(pickle.dumps(_Payload(marker)))
+        (policy / name).write_bytes(pickle.dumps(Payload(marker)))
     FrozenPolicy.load(policy)
     assert not marker.exists()
     for name in (POLICY_JSON, POLICY_TENSORS, TRAINING_TENSORS):
