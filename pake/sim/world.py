@@ -1,10 +1,10 @@
 """The simulated world: a plane and the robot, explicit PD at 500 Hz under a 100 Hz policy.
 
 This layer knows physics only — no commands, rewards or observations (those are MDP terms in
-``pake/mdp``). One control step = ``substeps`` physics steps, each re-sending PD torques with
-clipped to the effort ratings and applied through Bullet's velocity motor so that no joint is
-driven past its velocity rating (``pake.sim.actuator``; PyBullet enforces no URDF effort or
-velocity limit itself). Joint ranges are PyBullet's joint limits.
+``pake/mdp``). One control step = ``substeps`` physics steps, each re-sending the explicit PD
+torques (paper Sec. III-C.1), clipped to the effort ratings and applied through Bullet's velocity
+motor so that no joint is driven past its velocity rating (``pake.sim.actuator``; PyBullet
+enforces no URDF effort or velocity limit itself). Joint ranges are PyBullet's joint limits.
 
 Contact: every robot link has lateral friction 1.0 (PyBullet's default for a URDF without
 ``<contact>`` is 0.5) because Bullet multiplies the two bodies' coefficients: the ground's
