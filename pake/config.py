@@ -2,7 +2,7 @@
 
 A stage's config class holds the ``local`` defaults; each profile is a dict of dotted-key
 overrides on top of them. The resolved config (profile + ``--set``) is what an artifact records
-and what its id hashes (DESIGN.md §2-3). A field added after artifacts were built is declared
+and what its id hashes (docs/design.md). A field added after artifacts were built is declared
 with :func:`added_field`: at its default it is left out of the id, so those artifacts (hours of
 training, shipped) keep their ids, while any other value makes a new one. A field that left the
 config (say, a robot fact that moved into the robot spec) is named in its class's

@@ -141,7 +141,7 @@ def sample_knf(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the latent draws.")] = 0,
     artifacts_dir: o.ArtifactsDir = None,
 ) -> None:
-    """Partial references for given EE poses: (M, 7) poses → (M, n, 9) in the DESIGN.md order."""
+    """Partial references for given EE poses: (M, 7) poses → (M, n, 9) in the docs/design.md order."""
     import math
 
     import numpy as np

@@ -2,7 +2,7 @@
 
 M episodes, each with a fixed EE target (FK of a uniform random partial reference) and a fixed
 velocity command (uniform over the maximum ranges); the same targets and commands for every
-method under one seed. Errors per DESIGN.md §5 (episode means after the settling time). Outputs
+method under one seed. Errors per docs/design.md (episode means after the settling time). Outputs
 Table I (Markdown, CSV, JSON), per-episode records, the feasible workspace, a violin plot of the
 four error distributions per method (Fig. 4) and ``report.md`` embedding them.
 """

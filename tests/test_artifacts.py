@@ -1,4 +1,4 @@
-"""The artifact store (DESIGN.md §2): deterministic ids, atomic builds, verification, and the
+"""The artifact store (docs/design.md): deterministic ids, atomic builds, verification, and the
 one-line refusal of missing, incomplete, corrupted, other-schema, other-kind and other-robot inputs."""
 
 from __future__ import annotations

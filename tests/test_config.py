@@ -1,4 +1,4 @@
-"""Stage configuration (DESIGN.md §3): profiles over defaults, typed ``--set key=value`` overrides,
+"""Stage configuration (docs/design.md): profiles over defaults, typed ``--set key=value`` overrides,
 and one-line errors that name the flag for unknown keys, bad values and unknown profiles."""
 
 from __future__ import annotations

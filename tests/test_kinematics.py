@@ -123,7 +123,7 @@ def test_pose_quaternions_are_canonical_unit(chain, spec):
 
 
 def test_base_orientation_convention(chain, spec):
-    """The EE rotation at q_arm = 0 is the base orientation R_y(pitch)·R_x(roll) (DESIGN.md §4)."""
+    """The EE rotation at q_arm = 0 is the base orientation R_y(pitch)·R_x(roll) (docs/design.md)."""
     q = random_refs(spec, 100, seed=6)
     q[:, 3:] = 0.0
     _, rot = chain.pos_rot(q)

@@ -1,4 +1,4 @@
-"""Versioned, content-addressed stage artifacts (DESIGN.md §2).
+"""Versioned, content-addressed stage artifacts (docs/design.md).
 
 An artifact is ``<root>/<kind>/<id>/`` with a ``manifest.json``. It is built in a hidden sibling
 directory and renamed into place only when complete, so a directory with a valid manifest is a

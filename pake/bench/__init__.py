@@ -1,1 +1,1 @@
-"""Benchmarks (DESIGN.md §6): one measurement side by side with its baseline, in one run."""
+"""Benchmarks (docs/design.md): one measurement side by side with its baseline, in one run."""

@@ -1,1 +1,1 @@
-"""Evaluation: the paper's metrics (DESIGN.md §5) shared by every method and stage."""
+"""Evaluation: the paper's metrics (docs/design.md) shared by every method and stage."""

@@ -1,4 +1,4 @@
-"""Tracking metrics (DESIGN.md §5), computed the same way for every method.
+"""Tracking metrics (docs/design.md), computed the same way for every method.
 
 Per step: EE position error ‖p − p*‖ and geodesic orientation error in H, planar velocity error
 ‖v_xy − v*_xy‖ and yaw-rate error |ω_z − ω*_z|. An episode's error is the mean over its window

@@ -1,6 +1,6 @@
 """Batched forward kinematics from a partial reference to the EE pose in the heading frame H.
 
-The partial reference (DESIGN.md §4) fixes the base in H: T_H←base = Trans(0, 0, h)·R_y(pitch)·R_x(roll).
+The partial reference (docs/design.md) fixes the base in H: T_H←base = Trans(0, 0, h)·R_y(pitch)·R_x(roll).
 We treat those three as virtual joints (prismatic z, revolute y, revolute x) in front of the URDF
 chain base → EE, so the whole map is one serial chain of 1-DoF joints.
 
@@ -145,7 +145,7 @@ class PartialChain:
         index = {name: i for i, name in enumerate(spec.ref_names)}
         eye = tuple(tuple(float(v) for v in row) for row in np.eye(3))
         zero = (0.0, 0.0, 0.0)
-        # Virtual base joints in composition order: height, then pitch, then roll (DESIGN.md §4).
+        # Virtual base joints in composition order: height, then pitch, then roll (docs/design.md).
         virtual = [
             ChainJoint("height", "prismatic", zero, eye, (0.0, 0.0, 1.0), index["height"]),
             ChainJoint("pitch", "revolute", zero, eye, (0.0, 1.0, 0.0), index["pitch"]),

@@ -63,7 +63,7 @@ def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
 
 
 def quat_angle(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
-    """Geodesic angle [rad] between two rotations given as unit quaternions (DESIGN.md §5).
+    """Geodesic angle [rad] between two rotations given as unit quaternions (docs/design.md).
 
     2·atan2(‖vec(q1* q2)‖, |w(q1* q2)|) equals arccos((tr(R1ᵀR2) − 1)/2) and stays precise for
     tiny angles, where arccos loses half the digits.
@@ -81,7 +81,7 @@ def rotation_angle(r1: torch.Tensor, r2: torch.Tensor) -> torch.Tensor:
 
 
 def euler_rp_to_matrix(roll: torch.Tensor, pitch: torch.Tensor) -> torch.Tensor:
-    """R_y(pitch)·R_x(roll): the base orientation in H for a partial reference (DESIGN.md §4)."""
+    """R_y(pitch)·R_x(roll): the base orientation in H for a partial reference (docs/design.md)."""
     cr, sr, cp, sp = torch.cos(roll), torch.sin(roll), torch.cos(pitch), torch.sin(pitch)
     zero = torch.zeros_like(roll)
     rows = ((cp, sp * sr, sp * cr), (zero, cr, -sr), (-sp, cp * sr, cp * cr))

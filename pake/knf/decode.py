@@ -126,7 +126,7 @@ class Knf:
     def decode(
         self, z: torch.Tensor, pose: torch.Tensor, clamp: bool = True, refine: int = 0, damping: float = 1e-3
     ) -> torch.Tensor:
-        """Latents (N, 12) and EE poses (N, 7) in H → partial references (N, 9) (DESIGN.md §4 order).
+        """Latents (N, 12) and EE poses (N, 7) in H → partial references (N, 9) (docs/design.md order).
 
         ``clamp`` clips to the spec's limits; ``refine=k`` runs k DLS steps (always within limits).
         """

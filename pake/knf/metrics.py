@@ -1,4 +1,4 @@
-"""KNF accuracy and diversity metrics (DESIGN.md §5, IKFlow protocol in reference/knf.md §7)."""
+"""KNF accuracy and diversity metrics (docs/design.md, IKFlow protocol in reference/knf.md §7)."""
 
 from __future__ import annotations
 

@@ -53,7 +53,7 @@ def redundancy(chain: PartialChain, q: np.ndarray, target: np.ndarray, names, pa
     """One pose, many solutions: torso height/pitch/roll scatter and the arm drawn in side/top view."""
     qt = torch.as_tensor(q, dtype=torch.float64)
     pts = joint_points(chain, qt)
-    base_rot = euler_rp_to_matrix(qt[:, 1], qt[:, 2])  # DESIGN.md §4: R_y(pitch)·R_x(roll)
+    base_rot = euler_rp_to_matrix(qt[:, 1], qt[:, 2])  # docs/design.md: R_y(pitch)·R_x(roll)
     fig, axes = plt.subplots(1, 3, figsize=(16, 5.2))
     ax = axes[0]
     sc = ax.scatter(q[:, 2], q[:, 0], c=q[:, 1], cmap="coolwarm", s=18, vmin=-0.26, vmax=0.26)

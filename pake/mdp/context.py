@@ -1,6 +1,6 @@
 """The quantities of one control step, computed once and shared by every MDP term.
 
-Everything is expressed in the heading frame H (DESIGN.md §4) unless the name says otherwise
+Everything is expressed in the heading frame H (docs/design.md) unless the name says otherwise
 (``_b``: base frame, ``_w``: world). A context holds one env's step or a batch of envs' steps
 (a leading env dimension on every array): the LLC env computes its terms for all of a worker's
 envs at once, because per-env NumPy calls on 3-vectors cost more than the physics they describe.

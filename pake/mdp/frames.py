@@ -55,7 +55,7 @@ def rot6d(r: np.ndarray) -> np.ndarray:
 
 
 def rot_rp(roll: float, pitch: float) -> np.ndarray:
-    """R_y(pitch)·R_x(roll) (DESIGN.md §4)."""
+    """R_y(pitch)·R_x(roll) (docs/design.md)."""
     cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
     return np.array([[cp, sp * sr, sp * cr], [0.0, cr, -sr], [-sp, cp * sr, cp * cr]])
 
@@ -66,6 +66,6 @@ def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
 
 
 def rotation_angle(r1: np.ndarray, r2: np.ndarray) -> float:
-    """Geodesic angle arccos((tr(R1ᵀR2) − 1)/2) [rad] (DESIGN.md §5)."""
+    """Geodesic angle arccos((tr(R1ᵀR2) − 1)/2) [rad] (docs/design.md)."""
     c = (float(np.einsum("ij,ij->", r1, r2)) - 1.0) / 2.0
     return math.acos(max(-1.0, min(1.0, c)))
