@@ -42,12 +42,14 @@ def train_llc(
     """Pretrain the low-level imitation controller with PPO (asymmetric actor-critic, PyBullet).
 
     The LLC tracks base-velocity commands and torso (height, roll, pitch) commands while the arm
-    holds the partial reference's joints (paper Sec. III-C). Checkpoints every few PPO iterations.
-    The local profile trains in legs, each continuing the one before: 10 M steps, on to 20 M
-    with a looser curriculum tracking gate, on to 26 M, on to 32 M with whole-range arm targets in
-    half of the episodes (each leg an artifact; a shipped one is used by id).
-    Example: train on to 40 M steps on top of the shipped LLC:
-    pake train-llc --init-from artifacts/pretrained/llc-local --set ppo.total_timesteps=40000000
+    holds the partial reference's joints (paper Sec. III-C). Checkpoints every few PPO iterations;
+    a rerun continues an interrupted run, --force starts over. The local profile trains in legs,
+    each continuing the one before (each leg an artifact; a shipped one is used by id): 10 M steps,
+    on to 20 M with a looser curriculum tracking gate, on to 26 M, on to 32 M with whole-range arm
+    targets in half of the episodes (those four on the 2020 robot), then leg 5 continues that LLC
+    on the corrected robot to 40 M with whole-range arm targets in three episodes of four.
+    Example: train a finished LLC further (of an earlier robot version too, layouts permitting):
+    pake train-llc --init-from artifacts/pretrained/llc-local-aliengo2020 --set ppo.total_timesteps=48000000
     """
     from stages import train_llc as stage
 
