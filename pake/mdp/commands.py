@@ -55,7 +55,7 @@ class Commands:
 
     vel: np.ndarray  # (3,) vx, vy [m/s], wz [rad/s]
     base: np.ndarray  # (3,) h [m], roll, pitch [rad]
-    arm: np.ndarray  # (6,) arm joint targets [rad]
+    arm: np.ndarray  # (n_arm,) arm joint targets [rad]
     ee_pos: np.ndarray = field(default_factory=lambda: np.zeros(3))  # EE target position in H
     ee_rot: np.ndarray = field(default_factory=lambda: np.eye(3))  # EE target rotation in H
     standing: bool | np.ndarray = False
@@ -66,7 +66,7 @@ class Commands:
         return np.concatenate((self.base, self.arm), axis=-1)
 
     @classmethod
-    def batch(cls, n: int, n_arm: int = 6) -> Commands:
+    def batch(cls, n: int, n_arm: int) -> Commands:
         """Commands of ``n`` envs, to be filled row by row with :meth:`put`."""
         return cls(
             vel=np.zeros((n, 3)),
@@ -108,7 +108,7 @@ class CommandSampler:
         standing = rng.random() < r.standing_prob
         vel = np.zeros(3) if standing else np.array([rng.uniform(*lerp_range(x, u)) for x in (r.vx, r.vy, r.wz)])
         base = np.array([rng.uniform(*lerp_range(x, u)) for x in (r.height, r.roll, r.pitch)])
-        arm = np.clip(self.spec.nominal_arm + rng.normal(0.0, r.arm_std, 6), self.arm_low, self.arm_high)
+        arm = np.clip(self.spec.nominal_arm + rng.normal(0.0, r.arm_std, len(self.arm_low)), self.arm_low, self.arm_high)
         if r.arm_uniform_prob > 0.0 and rng.random() < r.arm_uniform_prob:  # no draw at 0: old runs replay
             arm = rng.uniform(self.arm_low, self.arm_high)
         cmd = Commands(vel=vel, base=base, arm=arm, standing=bool(np.linalg.norm(vel) < r.standing_speed))

@@ -82,7 +82,7 @@ def nominal_pose(ctx: StepContext) -> np.ndarray:
     c = ctx.cmd.base
     b = 10.0 * np.sqrt((B_HEIGHT - c[..., 0]) ** 2 + c[..., 2] ** 2)
     dq = ctx.state.q - ctx.q_nominal
-    n_leg = dq.shape[-1] - 6
+    n_leg = dq.shape[-1] - ctx.cmd.arm.shape[-1]  # the arm joints are the last ones
     norms = np.sqrt(_sq(dq[..., :n_leg])) + np.sqrt(_sq(dq[..., n_leg:]))
     return _s(ctx) * ctx.lam / (b + 1.0) * norms
 
