@@ -108,7 +108,9 @@ class CommandSampler:
         standing = rng.random() < r.standing_prob
         vel = np.zeros(3) if standing else np.array([rng.uniform(*lerp_range(x, u)) for x in (r.vx, r.vy, r.wz)])
         base = np.array([rng.uniform(*lerp_range(x, u)) for x in (r.height, r.roll, r.pitch)])
-        arm = np.clip(self.spec.nominal_arm + rng.normal(0.0, r.arm_std, len(self.arm_low)), self.arm_low, self.arm_high)
+        arm = np.clip(
+            self.spec.nominal_arm + rng.normal(0.0, r.arm_std, len(self.arm_low)), self.arm_low, self.arm_high
+        )
         if r.arm_uniform_prob > 0.0 and rng.random() < r.arm_uniform_prob:  # no draw at 0: old runs replay
             arm = rng.uniform(self.arm_low, self.arm_high)
         cmd = Commands(vel=vel, base=base, arm=arm, standing=bool(np.linalg.norm(vel) < r.standing_speed))
