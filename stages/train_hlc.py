@@ -155,6 +155,8 @@ def _save_policy(model, venv, directory: Path) -> None:
 
 
 def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) -> Artifact:
+    """Train the HLC with LLC fine-tuning in phases. ``resume`` (the CLI's --resume) changes
+    nothing: every rerun continues after the last finished half-phase."""
     cfg: HLCTrainConfig = resolve_config(HLCTrainConfig, PROFILES, opts)
     spec = load_spec(cfg.robot)
     store = ArtifactStore(opts.artifacts_dir)

@@ -209,9 +209,10 @@ def find_llc(opts: StageOptions, ref: str) -> Artifact:
 def run(opts: StageOptions, resume: bool = False, init_from: str | None = None) -> Artifact:
     """The profile's run and then its later legs (:data:`LEGS`); with ``init_from`` only the one
     run continuing that LLC. Each leg is an artifact of its own; training starts after the latest
-    leg that is built or shipped, so a shipped last leg needs none of the earlier ones."""
+    leg that is built or shipped, so a shipped last leg needs none of the earlier ones.
+    ``resume`` (the CLI's --resume) changes nothing: every rerun continues an interrupted run."""
     if init_from is not None:
-        return run_leg(opts, resume, init_from)
+        return run_leg(opts, init_from)
     legs, stages, inits = profile_legs(opts)
     art, start = None, 0
     for k in reversed(range(len(stages))):
@@ -223,13 +224,13 @@ def run(opts: StageOptions, resume: bool = False, init_from: str | None = None) 
             start = k
             break
     if art is None and start == 0:
-        art, start = run_leg(legs[0], resume), 1
+        art, start = run_leg(legs[0]), 1
     for k in range(start, len(legs)):
-        art = run_leg(legs[k], resume, inits[k] or str(art.path))
+        art = run_leg(legs[k], inits[k] or str(art.path))
     return art
 
 
-def run_leg(opts: StageOptions, resume: bool = False, init_from: str | None = None) -> Artifact:
+def run_leg(opts: StageOptions, init_from: str | None = None) -> Artifact:
     cfg: LLCTrainConfig = resolve_config(LLCTrainConfig, PROFILES, opts)
     init = warm_start(opts, cfg, init_from) if init_from else None
     stage = StageRun(KIND, cfg, opts, {"init": init} if init else None)
@@ -237,7 +238,7 @@ def run_leg(opts: StageOptions, resume: bool = False, init_from: str | None = No
         stage.console.print(f"[green]llc {stage.id} is up to date[/] ({done.path}); --force retrains it")
         return done
     # A rerun continues whatever it finds (its own partial run, or a shipped one); only --force
-    # starts over. ``resume`` is kept for the CLI's --resume, which is now what every rerun does.
+    # starts over.
     builder = stage.begin(fresh=opts.force)
     root = builder.dir
     if (finished := finished_metrics(root)) is not None:  # killed between the last save and the commit
