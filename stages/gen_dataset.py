@@ -10,8 +10,6 @@ on their own, produced by a pool of worker processes (or one part of a cluster s
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +24,7 @@ from pake.errors import PakeError
 from pake.kinematics import PartialChain
 from pake.kinematics.self_collision import ArmBodyCollision
 from pake.robot import DEFAULT_SPEC, load_spec
-from pake.workers import worker_init
+from pake.workers import context, worker_init
 from stages.common import StageOptions, StageRun, resolve_config, summary_table
 
 KIND = "dataset"
@@ -138,11 +136,6 @@ def _make_shard(job: tuple[Path, DatasetConfig, int]) -> tuple[int, dict]:
 
 
 # ---- orchestration ------------------------------------------------------------------------
-def _context() -> mp.context.BaseContext:
-    """fork on Linux: workers start at once with torch already imported (a spawned worker spends
-    ~1.3 s importing, a sizeable part of a local-profile run). Workers run torch single-threaded,
-    and zarr resets its IO loop after a fork, so forking is safe here."""
-    return mp.get_context("fork" if sys.platform == "linux" else "spawn")
 
 
 def store_attrs(cfg: DatasetConfig, spec) -> dict:
@@ -225,7 +218,9 @@ def run(opts: StageOptions, workers: int = 1, shard: str | None = None) -> Artif
             results = map(_make_shard, jobs)
             pool = None
         else:
-            pool = _context().Pool(min(workers, len(todo)), initializer=_pool_worker_init)
+            # fork (pake.workers.context): workers start with torch imported (a spawned one spends
+            # ~1.3 s importing); they run torch single-threaded and zarr resets its IO loop after a fork.
+            pool = context().Pool(min(workers, len(todo)), initializer=_pool_worker_init)
             results = pool.imap_unordered(_make_shard, jobs)
         try:
             for s, marker in results:
