@@ -5,6 +5,7 @@
 #   make all                  # whole pipeline at PROFILE=local (creates .venv on first use)
 #   make all PROFILE=smoke    # minutes; what CI runs
 #   make test                 # unit and integration tests (slow ones excluded)
+#   make lint                 # ruff (style, imports, complexity ≤ 15), formatting, mypy on pake/
 
 PROFILE ?= local
 ARTIFACTS ?= artifacts
@@ -65,9 +66,11 @@ $(STAMPS)/report: $(STAMPS)/hlc $(CORE)
 	$(PAKE) evaluate $(STAGE) --hlc "$$(cat "$(STAMP_DIR)/hlc")" --stamp "$@"
 
 # ---- checks -------------------------------------------------------------------------------
+# ruff's rules, the complexity gate (C901) among them, and mypy's settings are in pyproject.toml.
 lint: $(BIN)/.installed
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q

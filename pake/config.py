@@ -27,7 +27,7 @@ PROFILES = ("smoke", "local", "paper")
 # Seeds are non-negative (numpy and torch refuse others) and stay below 2^32, so that the seeds
 # derived from them (seed · 10^6 + episode and the like) stay within 64 bits.
 MAX_SEED = 2**32 - 1
-T = TypeVar("T")
+ConfigT = TypeVar("ConfigT")
 
 
 def _fields(obj: Any) -> dict[str, dataclasses.Field]:
@@ -54,56 +54,77 @@ def _parse_literal(text: str) -> Any:
 
 
 def _coerce(value: Any, hint: Any, key: str, source: str) -> Any:
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):  # e.g. ``int | None``: "none" selects None
-        args = typing.get_args(hint)
-        if type(None) in args and (value is None or (isinstance(value, str) and value.lower() in ("none", "null"))):
-            return None
-        errors = []
-        for arg in (a for a in args if a is not type(None)):
-            try:
-                return _coerce(value, arg, key, source)
-            except PakeError as exc:
-                errors.append(exc)
-        raise errors[-1]
+    """``value`` (a TOML literal, a profile's or a manifest's value) as the field type ``hint``,
+    else a one-line PakeError naming ``source``, ``key`` and the expected type."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return _coerce_union(value, hint, key, source)
     try:
-        if hint is bool:
-            if isinstance(value, bool):
-                return value
-            raise TypeError
-        if hint is int:
-            if isinstance(value, bool):
-                raise TypeError
-            if isinstance(value, float) and value.is_integer():
-                return int(value)
-            if isinstance(value, int):
-                return value
-            raise TypeError
-        if hint is float:
-            if isinstance(value, bool):
-                raise TypeError
-            return float(value)
-        if hint is str:
-            return str(value)
-        if origin in (tuple, list):
-            args = typing.get_args(hint)
-            if not isinstance(value, (list, tuple)):
-                raise TypeError
-            if origin is tuple and args and args[-1] is not Ellipsis:
-                if len(args) != len(value):
-                    raise TypeError
-                return tuple(_coerce(v, a, key, source) for v, a in zip(value, args))
-            inner = args[0] if args else Any
-            out = [_coerce(v, inner, key, source) for v in value]
-            return tuple(out) if origin is tuple else out
-        if origin is typing.Literal:
-            if value not in typing.get_args(hint):
-                raise PakeError(f"{source} {key}={value!r}: expected one of {list(typing.get_args(hint))}")
-            return value
+        return _coerce_value(value, hint, key, source)
     except (TypeError, ValueError):
         name = getattr(hint, "__name__", str(hint))
         raise PakeError(f"{source} {key}={value!r}: expected {name}") from None
+
+
+def _coerce_union(value: Any, hint: Any, key: str, source: str) -> Any:
+    """E.g. ``int | None``: "none" (or null) selects None, else the first member type that takes
+    the value; the last member's error if none does."""
+    args = typing.get_args(hint)
+    if type(None) in args and (value is None or (isinstance(value, str) and value.lower() in ("none", "null"))):
+        return None
+    errors = []
+    for arg in (a for a in args if a is not type(None)):
+        try:
+            return _coerce(value, arg, key, source)
+        except PakeError as exc:
+            errors.append(exc)
+    raise errors[-1]
+
+
+def _coerce_value(value: Any, hint: Any, key: str, source: str) -> Any:
+    """:func:`_coerce` of a non-union hint; TypeError or ValueError for a value of the wrong type.
+    No bool passes for a number (TOML ``true`` is not 1), and a float only for an int when whole."""
+    origin = typing.get_origin(hint)
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        raise TypeError
+    if hint is int:
+        return _as_int(value)
+    if hint is float:
+        if isinstance(value, bool):
+            raise TypeError
+        return float(value)
+    if hint is str:
+        return str(value)
+    if origin in (tuple, list):
+        return _coerce_sequence(value, hint, key, source)
+    if origin is typing.Literal and value not in typing.get_args(hint):
+        raise PakeError(f"{source} {key}={value!r}: expected one of {list(typing.get_args(hint))}")
     return value
+
+
+def _as_int(value: Any) -> int:
+    if isinstance(value, bool):
+        raise TypeError
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    if isinstance(value, int):
+        return value
+    raise TypeError
+
+
+def _coerce_sequence(value: Any, hint: Any, key: str, source: str) -> list | tuple:
+    """A list, a ``tuple[X, ...]`` or a fixed-length tuple, element by element."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if not isinstance(value, (list, tuple)):
+        raise TypeError
+    if origin is tuple and args and args[-1] is not Ellipsis:
+        if len(args) != len(value):
+            raise TypeError
+        return tuple(_coerce(v, a, key, source) for v, a in zip(value, args))
+    inner = args[0] if args else Any
+    out = [_coerce(v, inner, key, source) for v in value]
+    return tuple(out) if origin is tuple else out
 
 
 def set_key(cfg: Any, key: str, value: Any, source: str = "--set") -> None:
@@ -121,7 +142,7 @@ def set_key(cfg: Any, key: str, value: Any, source: str = "--set") -> None:
     setattr(obj, leaf, _coerce(value, hint, key, source))
 
 
-def resolve(cls: type[T], profiles: dict[str, dict[str, Any]], profile: str, overrides: list[str]) -> T:
+def resolve(cls: type[ConfigT], profiles: dict[str, dict[str, Any]], profile: str, overrides: list[str]) -> ConfigT:
     """Defaults → profile overrides → ``--set key=value`` overrides, validated and typed."""
     if profile not in PROFILES:
         raise PakeError(f"--profile {profile!r}: expected one of {list(PROFILES)}")
@@ -188,7 +209,7 @@ def id_dict(cfg: Any) -> dict:
     return out
 
 
-def from_dict(cls: type[T], data: dict, source: str = "config") -> T:
+def from_dict(cls: type[ConfigT], data: dict, source: str = "config") -> ConfigT:
     """Rebuild a (nested) config dataclass from its :func:`to_dict` form, e.g. from a manifest."""
     cfg = cls()
     for key, value in _flatten(data):

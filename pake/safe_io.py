@@ -9,7 +9,6 @@ that is not a tensor: hyperparameters, counters, normaliser settings, the optimi
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +16,7 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
+from pake.artifacts.atomic import atomic_path
 from pake.errors import PakeError
 
 META_KEY = "pake"
@@ -24,10 +24,9 @@ META_KEY = "pake"
 
 def save_bundle(path: Path, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
     """Write ``tensors`` and ``meta`` to ``path`` atomically (a crash leaves the old file)."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     contiguous = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
-    save_file(contiguous, str(tmp), metadata={META_KEY: json.dumps(meta)})
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        save_file(contiguous, str(tmp), metadata={META_KEY: json.dumps(meta)})
 
 
 def load_bundle(path: Path, what: str) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:

@@ -19,9 +19,9 @@ from multiprocessing.pool import Pool
 _PR_SET_PDEATHSIG = 1  # prctl option (linux/prctl.h)
 
 
-def context() -> mp.context.BaseContext:
+def context() -> mp.context.ForkContext | mp.context.SpawnContext:
     """fork on Linux (workers start at once, imports inherited), spawn elsewhere."""
-    return mp.get_context("fork" if sys.platform == "linux" else "spawn")
+    return mp.get_context("fork") if sys.platform == "linux" else mp.get_context("spawn")
 
 
 def worker_init() -> None:

@@ -41,7 +41,7 @@ def train_hlc(
 
 
 @app.command("evaluate")
-def evaluate(
+def evaluate_system(
     hlc: Annotated[str, typer.Option("--hlc", help="HLC artifact id or path (its KNF is read from its manifest).")],
     profile: o.Profile = "local",
     artifacts_dir: o.ArtifactsDir = None,

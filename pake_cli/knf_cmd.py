@@ -43,7 +43,8 @@ def train_knf(
 ) -> None:
     """Train the Kinematic Normalizing Flow on a dataset artifact (paper Sec. III-B.2).
 
-    Sizes: smoke (seconds), local (this 2-core CPU, see README), paper (12 × 1024, IKFlow's schedule).
+    Sizes: smoke (seconds), local (a 2-core CPU, docs/knf.md#how-the-local-profile-was-sized), paper
+    (12 × 1024, IKFlow's schedule).
     """
     from pake.errors import PakeError
     from stages import train_knf as stage

@@ -112,6 +112,14 @@ def eval_llc(
             "home posture, the paper's LLC commands; 1 = the whole arm workspace, what the KNF decodes).",
         ),
     ] = 0.0,
+    arm_avoid_body: Annotated[
+        bool,
+        typer.Option(
+            "--arm-avoid-body",
+            help="Redraw uniform arm targets that put the arm into the body, as the KNF's dataset does "
+            "(the KNF never decodes them); without it they stay in, as the arm's joint ranges allow.",
+        ),
+    ] = False,
 ) -> None:
     """Evaluate an LLC: tracking errors (after 2 s settling), fall rate and power over seeded episodes."""
     import json
@@ -119,11 +127,22 @@ def eval_llc(
     from rich.table import Table
 
     from pake.artifacts import ArtifactStore
-    from stages.eval_llc import evaluate
+    from stages.eval_llc import evaluate_llc
 
     store = ArtifactStore(o.artifacts_root(artifacts_dir))
-    res = evaluate(
-        llc, store, robot, episodes, seed or 0, workers, commands, out_dir, err, curriculum, arm_uniform_prob
+    res = evaluate_llc(
+        llc,
+        store,
+        robot,
+        episodes,
+        seed or 0,
+        workers,
+        commands,
+        out_dir,
+        err,
+        curriculum,
+        arm_uniform_prob,
+        arm_avoid_body=arm_avoid_body,
     )
     if as_json:
         print(json.dumps(res))

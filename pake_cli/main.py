@@ -1,6 +1,6 @@
 """``pake``: the PAKE pipeline from the command line.
 
-Stages read input artifacts and write one versioned artifact each (see README: the stage DAG).
+Stages read input artifacts and write one versioned artifact each (the stage DAG: README.md#the-pipeline).
 Errors in input are reported on one line with a non-zero exit.
 """
 
@@ -10,7 +10,14 @@ import errno
 import sys
 
 from pake.errors import PakeError
-from pake_cli import artifacts_cmd, dataset_cmd, hlc_cmd, knf_cmd, llc_cmd  # noqa: F401  (each module registers its commands)
+from pake_cli import (  # noqa: F401  (each module registers its commands)
+    artifacts_cmd,
+    dataset_cmd,
+    deploy_cmd,
+    hlc_cmd,
+    knf_cmd,
+    llc_cmd,
+)
 from pake_cli.app import app, err
 
 

@@ -8,6 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from pake.artifacts.atomic import write_atomic
 from pake.errors import PakeError
 from pake.output_paths import check_writable_file
 from stages.common import StageOptions
@@ -61,10 +62,8 @@ def write_stamp(stamp: Optional[Path], art_id: str) -> None:
     """Atomically write the id, so make sees a stamp only for a finished artifact."""
     if stamp is None:
         return
-    tmp = stamp.with_name(stamp.name + ".tmp")
     try:
         stamp.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(art_id + "\n")
-        tmp.rename(stamp)
+        write_atomic(stamp, art_id + "\n")
     except OSError as exc:
         raise PakeError(f"--stamp {stamp}: cannot write ({exc.strerror})") from None

@@ -4,7 +4,6 @@ the artifact, rich progress and the closing summary table."""
 from __future__ import annotations
 
 import datetime as _dt
-import os
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -17,6 +16,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from pake.artifacts import Artifact, ArtifactBuilder, ArtifactStore, artifact_id
+from pake.artifacts.atomic import swap_dir
 from pake.artifacts.store import MANIFEST, read_manifest
 from pake.config import check_seed, id_dict, resolve, to_dict
 from pake.errors import PakeError
@@ -124,7 +124,8 @@ class StageRun:
             raise PakeError(f"{self.kind} {self.id}: its inputs are known by id only; it cannot be built")
         fresh = self.opts.force if fresh is None else fresh
         self.builder = self.store.begin(self.kind, self.id, fresh=fresh)
-        self.log(f"{self.kind} {self.id}: building in {self.builder.dir}")
+        # The log ships with the artifact: the partial directory relative to the artifact root.
+        self.log(f"{self.kind} {self.id}: building in {self.builder.dir.relative_to(self.store.root)}")
         return self.builder
 
     def log(self, message: str, echo: bool = True) -> None:
@@ -185,14 +186,14 @@ class StageRun:
                 except PakeError as exc:
                     shutil.rmtree(tmp, ignore_errors=True)
                     raise PakeError(f"shipped {self.kind} {manifest.parent}: {exc}") from None
-                os.replace(tmp, dest)
+                swap_dir(tmp, dest)
                 self.console.print(f"installed the shipped {self.kind} {self.id} from {manifest.parent}")
                 return self.store.check(dest, self.kind, self.robot_hash, deep=False)
         return None
 
     def shipped_partial(self) -> Path | None:
         """A partial run of this very id shipped with the repository (``pretrained/<kind>-partial-<id>``),
-        so a long training continues across machines and sessions."""
+        so a long training continues across machines and interruptions."""
         name = f"{self.kind}-partial-{self.id}"
         for root in pretrained_dirs(self.store):
             if (root / name).is_dir():
@@ -204,17 +205,27 @@ class StageRun:
         return time.perf_counter() - self.t0
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` so that a reader sees the old or the new content, never a torn one."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def pretrained_dirs(store: ArtifactStore) -> list[Path]:
     """Where shipped artifacts live: ``<artifacts>/pretrained`` and the repository's ``artifacts/pretrained``."""
     dirs = [store.root / "pretrained", REPO_ROOT / "artifacts" / "pretrained"]
     return list(dict.fromkeys(d.resolve() for d in dirs if d.is_dir()))
+
+
+def find_artifact(store: ArtifactStore, ref: str, kind: str, robot_hash: str | None = None) -> Artifact:
+    """An artifact by id or path in the store, else a shipped one of that id in ``pretrained/``
+    (any directory name); refused (one line) as :meth:`ArtifactStore.load` refuses it."""
+    try:
+        return store.load(ref, kind, robot_hash=robot_hash)
+    except PakeError:
+        for d in pretrained_dirs(store):
+            for manifest in sorted(d.glob(f"*/{MANIFEST}")):
+                try:
+                    head = read_manifest(manifest.parent)
+                except PakeError:
+                    continue
+                if head.get("kind") == kind and head.get("id") == ref:
+                    return store.check(manifest.parent, kind, robot_hash)
+        raise
 
 
 def summary_table(title: str, rows: dict[str, Any]) -> Table:

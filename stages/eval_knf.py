@@ -1,4 +1,4 @@
-"""``pake eval-knf``: a KNF's accuracy, diversity and speed by the IKFlow protocol (reference/knf.md §7).
+"""``pake eval-knf``: a KNF's accuracy, diversity and speed by the IKFlow protocol (docs/knf.md#evaluation-protocol).
 
 Held-out poses are FK images of fresh uniform references (a seed stream no dataset uses), not
 training data. For each latent mode — z = 0 (the paper's (−)HLC ablation), Gaussian × 0.75
@@ -31,7 +31,7 @@ from stages.common import StageOptions, resolve_config
 RESULT_FILE = "eval_knf.json"
 EVAL_STREAM = 7_777_777  # spawn key of the held-out poses: disjoint from every dataset shard index
 DEG = 57.29577951308232
-# (name, latent mode, scale): reference/knf.md §7 and the issue's protocol.
+# (name, latent mode, scale): docs/knf.md#evaluation-protocol.
 MODES = (("z0", "zero", 0.0), ("gauss0.75", "gaussian", 0.75), ("tanh0.7", "tanh", 0.7))
 
 
@@ -62,11 +62,24 @@ PROFILES = {"smoke": {"n_poses": 40, "n_samples": 8, "timing_poses": 10, "timing
             "local": {}, "paper": {"n_poses": 1000, "n_samples": 250}}  # fmt: skip
 
 
-def heldout_poses(knf: Knf, n: int, seed: int) -> torch.Tensor:
-    """FK poses (n, 7) of fresh uniform references, float64."""
+def heldout_references(knf: Knf, n: int, seed: int) -> torch.Tensor:
+    """Fresh uniform references (n, ref_dim), float64: a seed stream no dataset uses."""
     low, high = knf.low.double(), knf.high.double()
-    q = sample_uniform(low, high, n, chunk_seed(seed, EVAL_STREAM, 0))
-    return knf.chain.pose(q)
+    return sample_uniform(low, high, n, chunk_seed(seed, EVAL_STREAM, 0))
+
+
+def heldout_poses(knf: Knf, n: int, seed: int) -> torch.Tensor:
+    """FK poses (n, 7) of :func:`heldout_references`, float64."""
+    return knf.chain.pose(heldout_references(knf, n, seed))
+
+
+def _self_collision(hit: torch.Tensor, clear: torch.Tensor) -> dict:
+    """Shares [%] of (poses, samples) solutions in the body: over all poses, over the clear ones."""
+    hit = hit.double()
+    return {
+        "self_collision_pct": 100 * float(hit.mean()),
+        "self_collision_pct_clear_poses": 100 * float(hit[clear].mean()) if clear.any() else float("nan"),
+    }
 
 
 def _time_per_1000(fn, n_solutions: int, repeats: int) -> float:
@@ -105,15 +118,19 @@ def z0_stability(knf: Knf, poses: torch.Tensor, gen: torch.Generator) -> dict:
     }
 
 
-def evaluate(knf: Knf, cfg: EvalKnfConfig, out_dir: Path, name: str) -> dict:
+def evaluate_knf(knf: Knf, cfg: EvalKnfConfig, out_dir: Path, name: str) -> dict:
     """Run the protocol on ``knf``; writes the JSON and PNGs into ``out_dir``; returns the result."""
     torch.set_num_threads(cfg.threads)
     out_dir.mkdir(parents=True, exist_ok=True)
-    poses = heldout_poses(knf, cfg.n_poses, cfg.seed)
+    sources = heldout_references(knf, cfg.n_poses, cfg.seed)
+    poses = knf.chain.pose(sources)
     rep = poses.repeat_interleave(cfg.n_samples, dim=0)
     blocks = {"torso": slice(0, 3), "arm": slice(3, knf.ref_dim)}
     low, high = knf.low, knf.high
     collides = ArmBodyCollision.from_spec(knf.spec).check_reference
+    # Poses that only an arm-in-body reference reaches are outside the dataset gen-dataset writes
+    # (it rejects those references): the share is also given over the poses of clear ones.
+    clear = ~collides(sources)
     result: dict = {
         "knf": name,
         "protocol": {
@@ -125,7 +142,9 @@ def evaluate(knf: Knf, cfg: EvalKnfConfig, out_dir: Path, name: str) -> dict:
             "errors": "position ‖p − p*‖ [mm], geodesic rotation angle [deg], FK in float64",
             "diversity": "mean pairwise distance of a pose's solutions, in normalised units ([-1, 1] per coordinate)",
             "self_collision": "share of solutions whose arm intersects the body (spec [self_collision] pairs, legs "
-            "at nominal), by the check gen-dataset rejects with",
+            "at nominal), by the check gen-dataset rejects with; _clear_poses: over the poses whose source "
+            "reference is clear of the body (the dataset's distribution)",
+            "clear_poses": int(clear.sum()),
             "timing": f"best of {cfg.timing_repeats} calls of {cfg.timing_poses} poses × {cfg.n_samples} solutions, "
             f"{cfg.threads} thread(s), float32",
         },
@@ -150,7 +169,7 @@ def evaluate(knf: Knf, cfg: EvalKnfConfig, out_dir: Path, name: str) -> dict:
                 "pos_mm": M.stats(pos),
                 "rot_deg": M.stats(rot),
                 "outside_limits_pct": 100 * M.outside_limits(raw if k == 0 else q, low, high),
-                "self_collision_pct": 100 * float(collides(q).double().mean()),
+                **_self_collision(collides(q).reshape(cfg.n_poses, cfg.n_samples), clear),
                 "diversity": M.diversity(qn, blocks),
                 "ms_per_1000": _time_per_1000(
                     lambda k=k, z_t=z_t: knf.decode(z_t, t_poses, refine=k), n_t, cfg.timing_repeats
@@ -190,4 +209,4 @@ def run(opts: StageOptions, knf_ref: str, out_dir: Path | None = None) -> tuple[
     path = Path(knf_ref)
     name = path.stem if path.is_file() else store.resolve(knf_ref, "knf").name
     out_dir = out_dir or store.root / "reports" / name / "eval-knf"
-    return evaluate(knf, cfg, out_dir, name), out_dir
+    return evaluate_knf(knf, cfg, out_dir, name), out_dir

@@ -23,7 +23,7 @@ from pake.eval.metrics import summarize as stats
 from pake.llc.commands_file import load_commands
 from pake.llc.env import ERROR_NAMES, LLCEnv, LLCEnvConfig
 from pake.mdp.commands import Commands, CommandSampler
-from pake.mdp.curriculum import progress
+from pake.mdp.curriculum import curriculum_progress
 from pake.output_paths import check_writable_dir
 from pake.rl.frozen import FrozenPolicy
 from pake.robot import load_spec
@@ -107,7 +107,7 @@ def _ranges_label(curriculum: float) -> str:
     return f"uniform over the command ranges at curriculum factor {curriculum}"
 
 
-def evaluate(
+def evaluate_llc(
     llc_ref: str,
     store: ArtifactStore,
     robot: str,
@@ -119,11 +119,13 @@ def evaluate(
     console,
     curriculum: float = 1.0,
     arm_uniform_prob: float = 0.0,
+    arm_avoid_body: bool = False,
 ) -> dict:
     """``curriculum``: sample the commands from the ranges at this curriculum factor λ_c (1: the
     paper's full ranges, the evaluation distribution; lower: how a policy does on the ranges it
     has been trained on so far). ``arm_uniform_prob``: the share of episodes with arm targets
-    over the whole arm range (whatever the LLC was trained with, so that LLCs compare)."""
+    over the whole arm range (whatever the LLC was trained with, so that LLCs compare);
+    ``arm_avoid_body``: those targets are drawn clear of the body, as the KNF's dataset is."""
     if episodes <= 0:
         raise PakeError(f"--episodes {episodes}: expected a positive number")
     if workers < 1:
@@ -144,14 +146,19 @@ def evaluate(
     if not env_cfg.curriculum.initial <= curriculum <= 1.0:
         raise PakeError(f"--curriculum {curriculum}: expected λ_c in [{env_cfg.curriculum.initial}, 1]")
     # Full command ranges, uniformly (no standing share): the evaluation distribution.
-    env_cfg = replace(env_cfg, commands=replace(env_cfg.commands, standing_prob=0.0, arm_uniform_prob=arm_uniform_prob))
+    env_cfg = replace(
+        env_cfg,
+        commands=replace(
+            env_cfg.commands, standing_prob=0.0, arm_uniform_prob=arm_uniform_prob, arm_avoid_body=arm_avoid_body
+        ),
+    )
     sampler = CommandSampler(spec, env_cfg.commands)
     if commands_file is not None:
         cmds: list[Commands] = load_commands(commands_file, sampler)
         episodes = len(cmds)
     else:
         rng = np.random.default_rng(seed)
-        u = progress(env_cfg.curriculum, curriculum)
+        u = curriculum_progress(env_cfg.curriculum, curriculum)
         cmds = [sampler.sample(rng, progress=u) for _ in range(episodes)]
     items = [(i, seed * 100_003 + i, c) for i, c in enumerate(cmds)]
     jobs = [(llc_dir, robot, env_cfg, items[w::workers], 0) for w in range(workers) if items[w::workers]]
@@ -169,6 +176,7 @@ def evaluate(
         "seed": seed,
         "commands": str(commands_file) if commands_file else _ranges_label(curriculum),
         "arm_uniform_prob": arm_uniform_prob,
+        "arm_avoid_body": arm_avoid_body,
         "settle_s": env_cfg.settle_s,
         "episode_s": env_cfg.episode_s,
         "errors": {k: {**stats(np.array([r[f"err_{k}"] for r in records], float)), "unit": UNITS[k]} for k in ERRORS},

@@ -10,6 +10,7 @@ import numpy as np
 import pybullet as p
 
 from pake.artifacts import ArtifactStore
+from pake.artifacts.atomic import atomic_path
 from pake.config import from_dict
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
@@ -32,12 +33,11 @@ def write_video(frames: list[np.ndarray], out: Path, fps: int) -> Path:
     import imageio.v2 as imageio
 
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.stem + ".tmp" + out.suffix)
-    if out.suffix.lower() == ".gif":
-        imageio.mimsave(tmp, frames, duration=1000.0 / fps, loop=0)
-    else:
-        imageio.mimsave(tmp, frames, fps=fps)
-    tmp.rename(out)
+    with atomic_path(out, suffix=out.suffix) as tmp:  # imageio picks the format by the suffix
+        if out.suffix.lower() == ".gif":
+            imageio.mimsave(tmp, frames, duration=1000.0 / fps, loop=0)
+        else:
+            imageio.mimsave(tmp, frames, fps=fps)
     return out
 
 

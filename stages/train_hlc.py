@@ -23,6 +23,7 @@ from typing import Literal
 import torch
 
 from pake.artifacts import Artifact, ArtifactStore
+from pake.artifacts.atomic import recover_dir, remove_dir, swap_dir, write_atomic
 from pake.config import to_dict
 from pake.errors import PakeError
 from pake.hlc.env import HLCEnvConfig, SystemEnv
@@ -34,7 +35,7 @@ from pake.rl.policy_io import POLICY_FILES, POLICY_JSON, TRAINING_TENSORS, save_
 from pake.rl.ppo_config import PPOConfig
 from pake.rl.training import build_model, make_vec_env, resume_model, train
 from pake.robot import DEFAULT_SPEC, load_spec
-from stages.common import StageOptions, StageRun, resolve_config, summary_table, write_atomic
+from stages.common import StageOptions, StageRun, resolve_config, summary_table
 
 KIND = "hlc"
 # HLC-large is the paper's network (same as the LLC, Sec. III-D.1); HLC-small a quarter of it.
@@ -84,8 +85,8 @@ PROFILES = {
     # LLC had 26 M when this was sized (32 M now), so ≈ 3 M learner steps: 2 × (1 M LLC + 0.75 M
     # HLC) (5 M simulation steps).
     # The LLC's share is larger than the paper's: adapting to the KNF's references is what the
-    # pretrained LLC lacks most (see the module docstring). Double-buffered rollouts: the README's
-    # Table I run used them, though in this stage they measured ≈ 9 % slower (README, Benchmarks).
+    # pretrained LLC lacks most (see the module docstring). Double-buffered rollouts: the
+    # Table I run (docs/evaluate.md) used them, though in this stage they measured ≈ 9 % slower (docs/benchmarks.md).
     "local": {
         "phases": 2,
         "hlc_steps": 750_000,
@@ -150,8 +151,7 @@ def _save_policy(model, venv, directory: Path) -> None:
     tmp = directory.with_name(directory.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     save_policy(model, venv, tmp, training=True)
-    shutil.rmtree(directory, ignore_errors=True)
-    tmp.rename(directory)
+    swap_dir(tmp, directory)
 
 
 def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) -> Artifact:
@@ -172,8 +172,10 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
     root = stage.begin(fresh=opts.force).dir
     state = _state(root)
     hlc_dir, llc_dir = root / "hlc", root / "llc"
+    for d in (hlc_dir, llc_dir):  # a run killed mid-swap left the last saved set aside
+        recover_dir(d)
     if not llc_dir.exists() or not state["done"]:
-        shutil.rmtree(llc_dir, ignore_errors=True)
+        remove_dir(llc_dir)
         llc_dir.mkdir()
         for name in (*POLICY_FILES, TRAINING_TENSORS):
             shutil.copy2(llc_art.path / name, llc_dir / name)
@@ -229,7 +231,7 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
                 state["wall_s"] = wall
                 state.setdefault("curve_rows", {})[part] = curve_rows(curve)
                 write_atomic(root / STATE_FILE, json.dumps(state))
-    shutil.rmtree(root / CHECKPOINT_DIR, ignore_errors=True)  # the saved policies supersede it
+    remove_dir(root / CHECKPOINT_DIR)  # the saved policies supersede it
     if list(root.glob("learning_curve*.csv")):
         plot_run(root)
     metrics = {

@@ -5,52 +5,66 @@ with SoftFlow noise, AdamW, step decay, gradient-norm clipping and a NaN guard, 
 held-out rows, checkpoints, and writes a ``knf`` artifact: ``knf.safetensors`` (weights, normaliser,
 hyperparameters), TensorBoard scalars in ``tb/``, the log and the final validation metrics.
 Rerunning an interrupted command resumes from the partial artifact's checkpoint.
+
+The training loop is :class:`pake.knf.trainer.KnfTrainer`; this module is what is around it: the
+config and its profiles, the inputs, the up-to-date check, where a run resumes from, the artifact
+and what it reports.
 """
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import os
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import torch
+from rich.progress import Progress, TaskID
+from torch.utils.tensorboard import SummaryWriter
 
 from pake.artifacts import Artifact, ArtifactStore
 from pake.dataset.store import POSE_COLUMNS, Dataset
 from pake.errors import PakeError
-from pake.knf import train as T
-from pake.knf.decode import MODEL_FILE, Knf
-from pake.knf.flow import KnfFlow
-from pake.knf.normalize import COND_DIM, Normalizer
-from pake.robot import DEFAULT_SPEC
+from pake.knf.decode import MODEL_FILE
+from pake.knf.normalize import Normalizer
+from pake.knf.train import load_checkpoint
+from pake.knf.trainer import KnfTrainer, TrainerHooks, build_flow
+from pake.robot import DEFAULT_SPEC, RobotSpec, load_spec
 from stages.common import StageOptions, StageRun, pretrained_dirs, resolve_config, summary_table
+
+# build_flow lives with the trainer; pake/bench/knf.py takes it from here, with the config.
+__all__ = ["PROFILES", "FlowConfig", "KnfConfig", "build_flow", "check_dataset", "run"]
 
 KIND = "knf"
 CHECKPOINT = "checkpoint.safetensors"
-LR_MAX = 2.5e-4  # NaN losses upstream at lr ≥ 5e-4 (reference/knf.md §6, IKFlow issues #13, #23)
+LR_MAX = 2.5e-4  # NaN losses upstream at lr ≥ 5e-4 (docs/knf.md#learning-rate-and-schedule)
 # Config keys that may differ between a run and the one it resumes from (--resume).
 RESUMABLE_DIFF = {"steps", "val_every", "ckpt_every", "log_every", "max_nan_skips"}
 
 
 @dataclass
 class FlowConfig:
+    """The flow's architecture: GLOW affine couplings with fixed permutations (pake/knf/flow.py)."""
+
     n_layers: int = 12  # coupling layers (paper Sec. III-B.2)
     width: int = 12  # flow width: the 9-D reference padded with 3 noise dimensions (paper Sec. III-B.2)
-    hidden: int = 256  # coefficient-net width: local, sized by measurement (README); paper 1024 (Sec. III-B.2)
+    # Coefficient-net width: local, sized by measurement (docs/knf.md#how-the-local-profile-was-sized);
+    # paper 1024 (Sec. III-B.2).
+    hidden: int = 256
     n_hidden: int = 3  # hidden layers per coefficient net (paper Sec. III-B.2)
     clamp: float = 2.5  # soft clamp of the log-scales (IKFlow's rnvp_clamp)
 
 
 @dataclass
 class KnfConfig:
+    """One train-knf run: the robot, the seed, the flow and the optimisation schedule."""
+
     robot: str = DEFAULT_SPEC
     seed: int = 0
     flow: FlowConfig = field(default_factory=FlowConfig)
-    steps: int = 40_000  # optimisation steps (local: see README for the sizing)
+    steps: int = 40_000  # optimisation steps (local: docs/knf.md#how-the-local-profile-was-sized)
     batch: int = 512
     lr: float = 2.5e-4  # AdamW; at most LR_MAX
     lr_gamma: float = 0.8  # step decay: lr · lr_gamma^(step // lr_step)
@@ -73,24 +87,24 @@ class KnfConfig:
 
     def validate(self) -> None:
         f = self.flow
-        for key, v in (("steps", self.steps), ("batch", self.batch), ("lr_step", self.lr_step),
+        for key, n in (("steps", self.steps), ("batch", self.batch), ("lr_step", self.lr_step),
                        ("val_every", self.val_every), ("ckpt_every", self.ckpt_every), ("log_every", self.log_every),
                        ("val_poses", self.val_poses), ("val_samples", self.val_samples),
                        ("holdout_rows", self.holdout_rows), ("flow.n_layers", f.n_layers),
                        ("flow.hidden", f.hidden), ("flow.n_hidden", f.n_hidden)):  # fmt: skip
-            if v <= 0:
-                raise PakeError(f"{key}={v}: expected a positive integer")
+            if n <= 0:
+                raise PakeError(f"{key}={n}: expected a positive integer")
         if not 0 < self.lr <= LR_MAX:
             raise PakeError(f"lr={self.lr}: expected 0 < lr <= {LR_MAX} (higher rates make flow training diverge)")
         if not 0 < self.lr_gamma <= 1:
             raise PakeError(f"lr_gamma={self.lr_gamma}: expected 0 < lr_gamma <= 1")
-        for key, v in (("grad_clip", self.grad_clip), ("flow.clamp", f.clamp)):
-            if not v > 0:
-                raise PakeError(f"{key}={v}: expected a positive number")
-        for key, v in (("softflow_sigma", self.softflow_sigma), ("pad_noise", self.pad_noise),
+        for key, x in (("grad_clip", self.grad_clip), ("flow.clamp", f.clamp)):
+            if not x > 0:
+                raise PakeError(f"{key}={x}: expected a positive number")
+        for key, x in (("softflow_sigma", self.softflow_sigma), ("pad_noise", self.pad_noise),
                        ("weight_decay", self.weight_decay), ("max_nan_skips", self.max_nan_skips)):  # fmt: skip
-            if v < 0:
-                raise PakeError(f"{key}={v}: expected a non-negative number")
+            if x < 0:
+                raise PakeError(f"{key}={x}: expected a non-negative number")
         if self.val_poses > self.holdout_rows:
             raise PakeError(f"val_poses={self.val_poses}: more than holdout_rows={self.holdout_rows}")
 
@@ -109,7 +123,7 @@ PROFILES = {
         "log_every": 20,
     },
     "local": {},
-    # The paper's sizes (Sec. III-B.2) with IKFlow's schedule (reference/knf.md §6).
+    # The paper's sizes (Sec. III-B.2) with IKFlow's schedule (docs/knf.md#learning-rate-and-schedule).
     "paper": {
         "flow.hidden": 1024,
         "steps": 5_000_000,
@@ -123,7 +137,7 @@ PROFILES = {
 }
 
 
-def check_dataset(data: Dataset, spec, art: Artifact) -> None:
+def check_dataset(data: Dataset, spec: RobotSpec, art: Artifact) -> None:
     """Refuse a dataset whose arrays do not have the layout train-knf reads (one line)."""
     where = f"dataset {art.id}"
     cols = list(data.attrs.get("q_columns", []))
@@ -137,14 +151,6 @@ def check_dataset(data: Dataset, spec, art: Artifact) -> None:
         raise PakeError(f"{where}: manifest metrics lack the column statistics ('stats')")
 
 
-def build_flow(cfg: KnfConfig, ref_dim: int) -> KnfFlow:
-    if cfg.flow.width < ref_dim:
-        raise PakeError(f"flow.width={cfg.flow.width}: must be at least the reference dimension {ref_dim}")
-    torch.manual_seed(cfg.seed)
-    f = cfg.flow
-    return KnfFlow(f.width, COND_DIM + 1, f.n_layers, f.hidden, f.n_hidden, f.clamp, perm_seed=cfg.seed)
-
-
 def _compatible(state: dict, cfg_dict: dict) -> list[str]:
     """Config keys (other than the resumable ones) in which a checkpoint differs from this run."""
     other = state.get("config") if isinstance(state, dict) else None
@@ -153,15 +159,15 @@ def _compatible(state: dict, cfg_dict: dict) -> list[str]:
     return sorted(k for k in set(cfg_dict) | set(other) if cfg_dict.get(k) != other.get(k) and k not in RESUMABLE_DIFF)
 
 
-def _resume_source(ref: str, store: ArtifactStore, cfg_dict: dict, spec) -> dict:
+def _resume_source(ref: str, store: ArtifactStore, cfg_dict: dict, spec: RobotSpec) -> dict:
     """Weights (and optimiser state, when it is a checkpoint) of ``ref`` to continue from, after
     checking that only the resumable keys of the config differ."""
     path = Path(ref)
     if path.is_file():
-        state, where = T.load_checkpoint(path), str(path)
+        state, where = load_checkpoint(path), str(path)
     else:
         art = store.load(ref, KIND, robot_hash=spec.kinematic_hash)
-        state, where = T.load_checkpoint(art.path / MODEL_FILE), f"knf {art.id}"
+        state, where = load_checkpoint(art.path / MODEL_FILE), f"knf {art.id}"
     if not isinstance(state, dict) or "state_dict" not in state:
         raise PakeError(f"--resume-from {ref}: {where} is not a train-knf checkpoint or knf model")
     diff = _compatible(state, cfg_dict)
@@ -196,6 +202,67 @@ def find_resumable(store: ArtifactStore, cfg_dict: dict, robot_hash: str) -> Art
     return best[1] if best else None
 
 
+def _open_dataset(store: ArtifactStore, ref: str, spec: RobotSpec, cfg: KnfConfig) -> tuple[Artifact, Dataset]:
+    """The dataset artifact and its arrays, refused (one line) unless train-knf can read them."""
+    data_art = store.load(ref, "dataset", robot_hash=spec.kinematic_hash)
+    data = Dataset.open(data_art.path)
+    check_dataset(data, spec, data_art)
+    if cfg.holdout_rows >= len(data):
+        raise PakeError(f"holdout_rows={cfg.holdout_rows}: dataset {data_art.id} has only {len(data)} pairs")
+    return data_art, data
+
+
+def _device(name: str) -> torch.device:
+    """``--device``, refused (one line) when torch cannot allocate on it."""
+    try:
+        dev = torch.device(name)
+        torch.empty(0, device=dev)
+    except (RuntimeError, AssertionError) as exc:
+        raise PakeError(f"--device {name!r}: not available ({str(exc).splitlines()[0]})") from None
+    return dev
+
+
+def _resume_state(
+    stage: StageRun, store: ArtifactStore, spec: RobotSpec, resume: bool, resume_from: str | None
+) -> dict | None:
+    """What this run continues from: the partial directory's checkpoint if there is one (an
+    interrupted run), else ``resume_from`` or, with ``resume``, the longest compatible artifact."""
+    assert stage.builder is not None
+    ckpt_path = stage.builder.dir / CHECKPOINT
+    if ckpt_path.exists():
+        source = load_checkpoint(ckpt_path)
+        stage.log(f"resuming from {CHECKPOINT} at step {source['step']}")
+        return source
+    if resume_from is None and not resume:
+        return None
+    ref = resume_from
+    if ref is None and (found := find_resumable(store, stage.config_dict, spec.kinematic_hash)) is not None:
+        ref = str(found.path)
+    if ref is None:
+        stage.log("--resume: no checkpoint or shorter knf artifact of this config; starting from scratch")
+        return None
+    source = _resume_source(ref, store, stage.config_dict, spec)
+    stage.log(f"resuming from {ref} at step {source.get('step', 0)}")
+    return source
+
+
+class _StageHooks(TrainerHooks):
+    """The trainer's reports: the artifact's log file (not the console), TensorBoard, the progress bar."""
+
+    def __init__(self, stage: StageRun, writer: SummaryWriter, bar: Progress, task: TaskID) -> None:
+        self.stage, self.writer, self.bar, self.task = stage, writer, bar, task
+
+    def log(self, message: str) -> None:
+        self.stage.log(message, echo=False)
+
+    def scalar(self, tag: str, value: float, step: int) -> None:
+        self.writer.add_scalar(tag, value, step)
+
+    def progress(self, step: int, nll: float, samples_per_s: float, val: dict[str, float]) -> None:
+        shown = f"nll {nll:.3f}" + (f"  z0 {val['pos_mm_median_z0']:.1f} mm" if val else "")
+        self.bar.update(self.task, completed=step, rate=f"{shown}  {samples_per_s:,.0f} samples/s")
+
+
 def run(
     opts: StageOptions,
     dataset: str,
@@ -214,14 +281,8 @@ def run(
     """
     cfg: KnfConfig = resolve_config(KnfConfig, PROFILES, opts)
     store = ArtifactStore(opts.artifacts_dir)
-    from pake.robot import load_spec
-
     spec = load_spec(cfg.robot)
-    data_art = store.load(dataset, "dataset", robot_hash=spec.kinematic_hash)
-    data = Dataset.open(data_art.path)
-    check_dataset(data, spec, data_art)
-    if cfg.holdout_rows >= len(data):
-        raise PakeError(f"holdout_rows={cfg.holdout_rows}: dataset {data_art.id} has only {len(data)} pairs")
+    data_art, data = _open_dataset(store, dataset, spec, cfg)
     stage = StageRun(KIND, cfg, opts, inputs={"dataset": data_art})
     done = stage.existing() or (None if opts.force else find_pretrained(store, stage.id))
     if done is not None:
@@ -231,124 +292,47 @@ def run(
     threads = threads or min(2, os.cpu_count() or 1)
     torch.set_num_threads(threads)
     normalizer = Normalizer.from_dataset(spec, data_art.metrics["stats"]["pose"])
-    try:
-        dev = torch.device(device)
-        torch.empty(0, device=dev)
-    except (RuntimeError, AssertionError) as exc:
-        raise PakeError(f"--device {device!r}: not available ({str(exc).splitlines()[0]})") from None
-    flow = build_flow(cfg, spec.ref_dim).to(dev)
-    opt = torch.optim.AdamW(flow.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    stream = T.ShardStream(data, normalizer, cfg.batch, cfg.seed, cfg.holdout_rows)
-    q_val, pose_val = T.holdout(data, cfg.holdout_rows)
-
+    trainer = KnfTrainer(cfg, data, normalizer, spec, _device(device))
     builder = stage.begin()
-    ckpt_path = builder.dir / CHECKPOINT
-    step, guard, train_s = 0, T.NanGuard(cfg.max_nan_skips), 0.0
-    source = None
-    if ckpt_path.exists():
-        source = T.load_checkpoint(ckpt_path)
-        stage.log(f"resuming from {CHECKPOINT} at step {source['step']}")
-    elif resume_from is not None or resume:
-        ref = resume_from
-        if ref is None and (found := find_resumable(store, stage.config_dict, spec.kinematic_hash)) is not None:
-            ref = str(found.path)
-        if ref is None:
-            stage.log("--resume: no checkpoint or shorter knf artifact of this config; starting from scratch")
-        else:
-            source = _resume_source(ref, store, stage.config_dict, spec)
-            stage.log(f"resuming from {ref} at step {source.get('step', 0)}")
+    source = _resume_state(stage, store, spec, resume, resume_from)
     if source is not None:
-        flow.load_state_dict(source["state_dict"])
-        if "optimizer" in source:
-            opt.load_state_dict(source["optimizer"])
-        else:
+        trainer.load_state_dict(source)
+        if "optimizer" not in source:
             stage.log("no optimiser state in the source: AdamW moments restart from zero")
-        step, train_s = int(source.get("step", 0)), float(source.get("train_s", 0.0))
-        guard.skipped = int(source.get("nan_skipped", 0))
 
-    from torch.utils.tensorboard import SummaryWriter
-
-    writer = SummaryWriter(str(builder.dir / "tb"), purge_step=step if step else None)
-
-    def cpu_knf() -> Knf:
-        """The model as the HLC gets it: on the CPU (a copy when training elsewhere)."""
-        return Knf(flow if dev.type == "cpu" else copy.deepcopy(flow).cpu(), normalizer, spec)
-
-    n_params = sum(p.numel() for p in flow.parameters())
+    writer = SummaryWriter(str(builder.dir / "tb"), purge_step=trainer.step if trainer.step else None)
+    stream = trainer.stream
     stage.log(
-        f"training {n_params / 1e6:.2f} M parameters on {stream.n_train:,} pairs "
-        f"({stream.per_epoch:,} batches of {cfg.batch} per epoch) on {dev}, {threads} thread(s), "
-        f"steps {step:,} → {cfg.steps:,}"
+        f"training {trainer.n_params / 1e6:.2f} M parameters on {stream.n_train:,} pairs "
+        f"({stream.per_epoch:,} batches of {cfg.batch} per epoch) on {trainer.device}, {threads} thread(s), "
+        f"steps {trainer.step:,} → {cfg.steps:,}"
     )
-
-    def checkpoint() -> None:
-        T.save_checkpoint(
-            ckpt_path,
-            {"state_dict": flow.state_dict(), "optimizer": opt.state_dict(), "step": step, "train_s": train_s,
-             "nan_skipped": guard.skipped, "config": stage.config_dict},
-        )  # fmt: skip
-
-    def validation() -> dict:
-        val = T.validate(cpu_knf(), q_val, pose_val, cfg.val_poses, cfg.val_samples, cfg.seed)
-        for k, v in val.items():
-            writer.add_scalar(f"val/{k}", v, step)
-        stage.log(f"step {step}: validation " + ", ".join(f"{k} {v:.4g}" for k, v in val.items()), echo=False)
-        return val
-
-    val: dict = {}
-    losses: list[float] = []
-    window_t, window_n = time.perf_counter(), 0
-    with stage.progress() as progress:
-        task = progress.add_task("train-knf", total=cfg.steps, completed=step, rate="")
-        batches = stream.batches(step)
-        while step < cfg.steps:
-            t0 = time.perf_counter()
-            x, c = T.softflow_inputs(
-                next(batches), cfg.flow.width, cfg.softflow_sigma, cfg.pad_noise, T.step_generator(cfg.seed, step)
-            )
-            x, c = x.to(dev, non_blocking=True), c.to(dev, non_blocking=True)
-            for group in opt.param_groups:
-                group["lr"] = T.lr_at(step, cfg.lr, cfg.lr_gamma, cfg.lr_step)
-            loss, grad_norm = T.guarded_step(flow, opt, guard, x, c, cfg.grad_clip, cfg.bf16, step)
-            if loss is not None:
-                losses.append(loss)
-            else:
-                stage.log(f"step {step}: non-finite loss/gradient skipped ({guard.skipped} so far)", echo=False)
-            step += 1
-            train_s += time.perf_counter() - t0
-            window_n += 1
-            if step % cfg.log_every == 0 or step == cfg.steps:
-                rate = window_n * cfg.batch / max(time.perf_counter() - window_t, 1e-9)
-                nll = sum(losses) / max(len(losses), 1)
-                writer.add_scalar("train/nll", nll, step)
-                writer.add_scalar("train/lr", opt.param_groups[0]["lr"], step)
-                writer.add_scalar("train/grad_norm", grad_norm, step)
-                writer.add_scalar("train/nan_skipped", guard.skipped, step)
-                writer.add_scalar("train/samples_per_s", rate, step)
-                shown = f"nll {nll:.3f}" + (f"  z0 {val['pos_mm_median_z0']:.1f} mm" if val else "")
-                progress.update(task, completed=step, rate=f"{shown}  {rate:,.0f} samples/s")
-                losses, window_t, window_n = [], time.perf_counter(), 0
-            if step % cfg.val_every == 0 or step == cfg.steps:
-                val = validation()
-            if step % cfg.ckpt_every == 0 or step == cfg.steps:
-                checkpoint()
-    if not val:  # resumed at its last step (e.g. a snapshot of a longer run): validate what is saved
-        val = validation()
+    with stage.progress() as bar:
+        task = bar.add_task("train-knf", total=cfg.steps, completed=trainer.step, rate="")
+        val = trainer.fit(hooks=_StageHooks(stage, writer, bar, task), checkpoint=builder.dir / CHECKPOINT)
     writer.close()
+    return _commit(stage, trainer, val, data_art, threads)
 
-    cpu_knf().save(builder.dir / MODEL_FILE, step=step, config=stage.config_dict)
-    ckpt_path.unlink()  # optimiser state: 2× the weights, not needed to use or (approximately) resume the model
-    metrics = {
-        "steps": step,
-        "samples": step * cfg.batch,
-        "epochs": round(step / stream.per_epoch, 3),
-        "train_s": round(train_s, 1),
+
+def _commit(stage: StageRun, trainer: KnfTrainer, val: dict[str, float], data_art: Artifact, threads: int) -> Artifact:
+    """The model file, the metrics and the manifest; then the summary table."""
+    assert stage.builder is not None
+    out = stage.builder.dir
+    trainer.knf().save(out / MODEL_FILE, step=trainer.step, config=stage.config_dict)
+    (
+        out / CHECKPOINT
+    ).unlink()  # optimiser state: 2× the weights, not needed to use or (approximately) resume the model
+    metrics: dict[str, Any] = {
+        "steps": trainer.step,
+        "samples": trainer.step * trainer.cfg.batch,
+        "epochs": round(trainer.step / trainer.stream.per_epoch, 3),
+        "train_s": round(trainer.train_s, 1),
         "threads": threads,
-        "params": n_params,
-        "nan_skipped": guard.skipped,
+        "params": trainer.n_params,
+        "nan_skipped": trainer.guard.skipped,
         "val": val,
     }
-    (builder.dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     art = stage.commit(metrics)
     size = (art.path / MODEL_FILE).stat().st_size
     stage.console.print(
@@ -357,10 +341,10 @@ def run(
             {
                 "artifact": str(art.path),
                 "dataset": data_art.id,
-                "parameters": n_params,
-                "steps": step,
-                "training wall time [s]": train_s,
-                "skipped non-finite steps": guard.skipped,
+                "parameters": trainer.n_params,
+                "steps": trainer.step,
+                "training wall time [s]": trainer.train_s,
+                "skipped non-finite steps": trainer.guard.skipped,
                 "val NLL": val.get("nll", math.nan),
                 "val median pos err, z=0 [mm]": val.get("pos_mm_median_z0", math.nan),
                 "val median rot err, z=0 [deg]": val.get("rot_deg_median_z0", math.nan),

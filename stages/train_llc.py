@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import torch
 
 from pake.artifacts import Artifact, ArtifactStore
-from pake.artifacts.store import MANIFEST, read_manifest
+from pake.artifacts.atomic import remove_dir, write_atomic
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
 from pake.mdp.curriculum import passes_gate
@@ -31,11 +31,10 @@ from pake.robot import DEFAULT_SPEC, load_spec
 from stages.common import (
     StageOptions,
     StageRun,
+    find_artifact,
     note_other_robot,
-    pretrained_dirs,
     resolve_config,
     summary_table,
-    write_atomic,
 )
 
 KIND = "llc"
@@ -92,7 +91,7 @@ PROFILES = {
 # settings on top of the profile's and the user's; a leg with ``"init"`` continues that LLC
 # instead (an artifact id, shipped), which may have been trained on an earlier version of the
 # robot with the same observation and action layouts.
-# The local LLC was trained so across sessions: 10 M steps with the tracking gate at 0.65, which
+# The local LLC was trained so, in runs of a few hours each: 10 M steps with the tracking gate at 0.65, which
 # held λ_c near 0.6 for its last 6 M steps, then on to 20 M with the gate at 0.6 so that the
 # curriculum reaches the full ranges (λ_c ≈ 1 from 18 M on), then on to 26 M on the full ranges,
 # then on to 32 M with half of the episodes' arm targets uniform over the arm's reference ranges
@@ -176,7 +175,7 @@ def batch_fn(cfg: LLCTrainConfig):
 def warm_start(opts: StageOptions, cfg: LLCTrainConfig, ref: str) -> Artifact:
     """The finished LLC a run continues from (``--init-from``): fewer steps than this run's
     budget. Its policy, normaliser, step counter, curriculum level and learning curve carry over,
-    so sessions of a few hours each add up to one longer training. An LLC of another version of
+    so runs of a few hours each add up to one longer training. An LLC of another version of
     the robot continues too, as long as its observation and action layouts are this robot's
     (checked when its policy is loaded onto this run's env)."""
     init = find_llc(opts, ref)
@@ -192,18 +191,7 @@ def warm_start(opts: StageOptions, cfg: LLCTrainConfig, ref: str) -> Artifact:
 
 def find_llc(opts: StageOptions, ref: str) -> Artifact:
     """An LLC by id or path: in the artifact store, else shipped in ``pretrained/`` (any robot)."""
-    store = ArtifactStore(opts.artifacts_dir)
-    try:
-        return store.load(ref, KIND)
-    except PakeError:
-        for d in pretrained_dirs(store):
-            for manifest in sorted(d.glob(f"*/{MANIFEST}")):
-                if manifest.parent.name.endswith(".eval"):
-                    continue
-                head = read_manifest(manifest.parent)
-                if head.get("kind") == KIND and head.get("id") == ref:
-                    return ArtifactStore(d.parent).load(str(manifest.parent), KIND)
-        raise
+    return find_artifact(ArtifactStore(opts.artifacts_dir), ref, KIND)
 
 
 def run(opts: StageOptions, resume: bool = False, init_from: str | None = None) -> Artifact:
@@ -334,7 +322,7 @@ def finished_metrics(root) -> dict | None:
 def finish(stage: StageRun, root, metrics: dict) -> Artifact:
     """Drop the checkpoint (the final policy supersedes it), plot the curve and commit. Every step
     is safe to repeat, so a run killed anywhere in here is committed by the next rerun."""
-    shutil.rmtree(root / CHECKPOINT_DIR, ignore_errors=True)
+    remove_dir(root / CHECKPOINT_DIR)
     if (root / CURVE_FILE).exists():
         plot_run(root)
     art = stage.commit(metrics)

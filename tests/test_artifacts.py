@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 import shutil
 from pathlib import Path
@@ -308,6 +309,35 @@ def test_force_rebuild_replaces_the_existing_artifact(tmp_path):
     assert sorted(p.name for p in (tmp_path / "demo").iterdir()) == [old.id]  # no .partial- / .old- left
     assert store.load(old.id, "demo").manifest["files"] == new.manifest["files"]
     assert new.content_hash != old.content_hash
+
+
+def test_force_rebuild_killed_mid_swap_keeps_the_old_artifact(tmp_path, monkeypatch):
+    """A rebuild killed between moving the old artifact aside and moving the new one in
+    (pake/artifacts/atomic.py): the old one is whole, and the rerun's commit puts the new one
+    in place with nothing left over."""
+    from pake.artifacts import atomic
+
+    store = ArtifactStore(tmp_path)
+    old = build(store, files={"a.bin": b"old"})
+    real, calls = os.replace, []
+
+    def replace(src, dst):  # the manifest's rename and moving the old one aside go through
+        calls.append(Path(dst).name)
+        if Path(src).name.startswith(PARTIAL_PREFIX) or Path(dst).name == old.id:
+            raise OSError("killed")
+        real(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", replace)
+    with pytest.raises(OSError, match="killed"):
+        build(store, files={"a.bin": b"new"})
+    monkeypatch.undo()
+    aside = atomic.aside_path(old.path)
+    assert calls == [MANIFEST, aside.name, old.id, old.id] and not old.path.exists()
+    assert (aside / "a.bin").read_bytes() == b"old" and read_manifest(aside)["files"] == old.manifest["files"]
+    assert store.list() == []  # the aside is hidden, never taken for an artifact
+    new = build(store, files={"a.bin": b"new"})  # the rerun resumes its partial directory
+    assert (new.path / "a.bin").read_bytes() == b"new" and store.load(old.id, "demo").content_hash == new.content_hash
+    assert sorted(p.name for p in (tmp_path / "demo").iterdir()) == [old.id]
 
 
 def test_unwritable_root_is_a_one_line_error_naming_the_flag(tmp_path):

@@ -1,4 +1,4 @@
-"""Bad input (issue 2 item 9): every case is a non-zero exit with ONE ``error:`` line on stderr
+"""Bad input (docs/design.md#errors): every case is a non-zero exit with ONE ``error:`` line on stderr
 naming the flag or file at fault, and leaves nothing that looks like a complete artifact.
 
 Most cases go through the console entry point in-process (``pake_cli.main.main``, which owns the

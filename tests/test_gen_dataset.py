@@ -1,4 +1,4 @@
-"""``pake gen-dataset`` (issue 2 item 7): reproducible shards whatever the worker count or split,
+"""``pake gen-dataset`` (docs/dataset.md): reproducible shards whatever the worker count or split,
 resume after an interruption, correct data and metadata, up-to-date no-op, and the
 ``artifacts`` / ``dataset inspect`` commands on the result."""
 

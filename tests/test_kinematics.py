@@ -1,4 +1,4 @@
-"""Batched partial-reference FK against PyBullet and pytorch-kinematics (issue: foundation, item 6).
+"""Batched partial-reference FK against PyBullet and pytorch-kinematics (docs/dataset.md#forward-kinematics).
 
 On ≥ 1000 random partial references: max position error < 1e-5 m and rotation error < 1e-5 rad
 in float64. The float32 figures are checked against our own float64 result.
@@ -52,7 +52,7 @@ def test_chain_is_base_dofs_then_arm(chain, spec):
 
 
 def test_ee_at_zero_arm_matches_robot_facts(chain):
-    # robot.md §3.2: EE (gripperMover) at (0.3407, 0, 0.2165) in the trunk frame at q_arm = 0.
+    # docs/robot.md (EE at q_arm = 0): EE (gripperMover) at (0.3407, 0, 0.2165) in the trunk frame at q_arm = 0.
     q = torch.tensor([[0.40, 0.0, 0.0, 0, 0, 0, 0, 0, 0]], dtype=torch.float64)
     pose = chain.pose(q)[0]
     assert torch.allclose(pose[:3], torch.tensor([0.3407, 0.0, 0.40 + 0.2165], dtype=torch.float64), atol=1e-9)

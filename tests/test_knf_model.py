@@ -1,4 +1,4 @@
-"""The KNF's building blocks (issue 3 item 1): the flow's invertibility and log-determinant, the
+"""The KNF's building blocks (docs/knf.md): the flow's invertibility and log-determinant, the
 condition's effect, the normaliser, pose validation, latent draws and the DLS refinement."""
 
 from __future__ import annotations

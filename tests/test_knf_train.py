@@ -1,4 +1,4 @@
-"""``pake train-knf`` / ``sample-knf`` / ``eval-knf`` (issue 3 items 2–6) on a tiny dataset and a
+"""``pake train-knf`` / ``sample-knf`` / ``eval-knf`` (docs/knf.md) on a tiny dataset and a
 tiny flow: the artifact and its manifest, the NaN guard, exact resume after an interruption,
 ``--resume`` from a shorter run, decoding and refinement, and the bad-input paths."""
 
@@ -224,6 +224,7 @@ def test_eval_knf_cli_json(pake, tmp_path, trained, data_root):
             assert {"mean", "median", "p90"} <= set(e["pos_mm"]) and {"mean", "median", "p90"} <= set(e["rot_deg"])
             assert set(e["diversity"]) == {"torso", "arm"} and e["ms_per_1000"] > 0
             assert 0.0 <= e["self_collision_pct"] <= 100.0
+            assert 0.0 <= e["self_collision_pct_clear_poses"] <= 100.0
         assert entry["refine3"]["outside_limits_pct"] == 0.0
         assert entry["refine3"]["pos_mm"]["median"] < entry["plain"]["pos_mm"]["median"]
     assert result["modes"]["z0"]["plain"]["diversity"]["arm"] == 0.0

@@ -3,15 +3,18 @@ curriculum, command ranges, terminations (paper Sec. III-C)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
+from pake.config import id_dict, set_key
+from pake.kinematics.self_collision import ArmBodyCollision
 from pake.mdp import rewards as R
 from pake.mdp.commands import CommandRanges, Commands, CommandSampler, lerp_range
 from pake.mdp.context import FeetTimers, build_context
-from pake.mdp.curriculum import CurriculumConfig, curriculum_factor, passes_gate, progress
+from pake.mdp.curriculum import CurriculumConfig, curriculum_factor, curriculum_progress, passes_gate
 from pake.mdp.frames import quat_xyzw_to_matrix, rot_rp
 from pake.mdp.observations import History, ObservationBuilder, ObservationConfig
 from pake.mdp.terminations import TerminationConfig, fallen
@@ -20,6 +23,7 @@ from pake.sim.world import RobotState
 
 SPEC = load_spec()
 N = len(SPEC.actuated)
+N_LEGS = len(SPEC.legs)
 
 
 def quat_xyzw_from_matrix(r: np.ndarray) -> np.ndarray:
@@ -70,14 +74,14 @@ def make_cmd(**kw) -> Commands:
     return Commands(**c)
 
 
-def ctx_of(state=None, cmd=None, lam=1.0, actions=None, qd_prev=None, feet=None):
+def ctx_of(state=None, cmd=None, lambda_c=1.0, actions=None, qd_prev=None, feet=None):
     state = state or make_state()
     return build_context(
         state,
         cmd or make_cmd(),
         dt=0.01,
-        lam=lam,
-        actions=np.zeros((3, 12)) if actions is None else actions,
+        lambda_c=lambda_c,
+        actions=np.zeros((3, N_LEGS)) if actions is None else actions,
         qd_prev=np.zeros(N) if qd_prev is None else qd_prev,
         q_nominal=np.concatenate((SPEC.nominal_legs, SPEC.nominal_arm)),
         feet=feet or FeetTimers(4),
@@ -134,7 +138,7 @@ def test_action_smoothness_formula():
     a = np.zeros((3, 12))
     a[0], a[1], a[2] = 1.0, 0.5, 0.0  # a_{t-1}, a_{t-2}, a_{t-3}
     s = 0.5 * 12 * (0.0 + 1.0 - 1.0) ** 2 + 12 * 0.25
-    assert R.action_smoothness(ctx_of(actions=a, lam=0.5)) == pytest.approx(0.5 * s)
+    assert R.action_smoothness(ctx_of(actions=a, lambda_c=0.5)) == pytest.approx(0.5 * s)
 
 
 def test_foot_slip_counts_only_feet_in_contact():
@@ -142,7 +146,7 @@ def test_foot_slip_counts_only_feet_in_contact():
     vel[0] = [0.2, 0.0, 0.0]
     vel[1] = [0.0, 0.3, 0.0]
     contact = np.array([True, False, True, True])
-    ctx = ctx_of(make_state(foot_vel=vel, foot_contact=contact), lam=0.5)
+    ctx = ctx_of(make_state(foot_vel=vel, foot_contact=contact), lambda_c=0.5)
     assert R.foot_slip(ctx) == pytest.approx(0.5 * 0.04)
 
 
@@ -165,7 +169,7 @@ def test_airtime_pays_at_touchdown():
 
 def test_joint_terms_and_torque():
     qd = np.full(N, 2.0)
-    ctx = ctx_of(make_state(qd=qd, tau=np.full(N, 3.0)), qd_prev=np.full(N, 1.0), lam=0.5)
+    ctx = ctx_of(make_state(qd=qd, tau=np.full(N, 3.0)), qd_prev=np.full(N, 1.0), lambda_c=0.5)
     assert R.torque(ctx) == pytest.approx(9.0 * N)
     assert R.joint_velocity(ctx) == pytest.approx(0.5 * 4.0 * N)
     assert R.joint_acceleration(ctx) == pytest.approx(0.5 * (1.0 / 0.01) ** 2 * N)
@@ -176,11 +180,12 @@ def test_reward_combines_as_rpos_times_exp_of_rneg():
     reward = R.Reward(cfg)
     ctx = ctx_of(make_state(tau=np.full(N, 3.0)), make_cmd(base=np.array([0.45, 0.0, 0.0])))
     total, parts = reward(ctx)
-    r_pos = sum(v for k, v in parts.items() if R.TERMS[k][1] == "pos")
-    r_neg = sum(v for k, v in parts.items() if R.TERMS[k][1] == "neg")
+    groups = {name: t.group for name, t in R.declared_terms(cfg)}
+    r_pos = sum(v for k, v in parts.items() if groups[k] == "pos")
+    r_neg = sum(v for k, v in parts.items() if groups[k] == "neg")
     assert r_neg < 0
     assert total == pytest.approx(max(r_pos, 0.0) * math.exp(0.1 * r_neg))
-    assert set(parts) == set(R.TERMS)
+    assert list(parts) == list(groups)  # every declared term, logged in declaration order
 
 
 def test_zero_scale_switches_a_term_off():
@@ -197,15 +202,17 @@ def test_history_is_newest_first():
     assert h.flat().tolist() == [2.0, 2.0, 1.0, 1.0, 0.0, 0.0]
 
 
-def test_observation_layout_matches_the_paper_blocks():
-    cfg = ObservationConfig()
-    ob = ObservationBuilder(cfg, 12, 6, 12, 4)
-    rng = np.random.default_rng(0)
+def builder() -> ObservationBuilder:
+    """An observation builder of one env of this robot (legs are the actuated joints, Sec. III-C.1)."""
+    return ObservationBuilder(ObservationConfig(), N_LEGS, len(SPEC.arm), N_LEGS, len(SPEC.feet))
+
+
+def test_observation_blocks_are_the_papers():
+    ob = builder()
     ctx = ctx_of()
-    ob.reset(ctx, rng, noise_scale=0.0)
-    actor, critic = ob.actor(), ob.critic()
-    layout_a, layout_c = ob.layout("actor"), ob.layout("critic")
-    assert [n for n, _ in layout_a] == [
+    ob.reset(ctx, np.random.default_rng(0), noise_scale=0.0)
+    actor, critic = ob.layout("actor"), ob.layout("critic")
+    assert [n for n, _ in actor] == [
         "legs_history",
         "arm_history",
         "torso_history",
@@ -214,36 +221,37 @@ def test_observation_layout_matches_the_paper_blocks():
         "partial_reference",
         "velocity_command",
     ]
-    assert dict(layout_a)["legs_history"] == 10 * 24 and dict(layout_a)["action_history"] == 3 * 12
-    assert len(actor) == sum(n for _, n in layout_a)
-    assert len(critic) == sum(n for _, n in layout_c)
-    # Without noise the critic starts with exactly the actor's vector.
-    assert np.allclose(critic[: len(actor)], actor)
-    # The partial reference block is (h, roll, pitch, arm joints).
-    off = sum(n for name, n in layout_a[:5])
-    assert np.allclose(actor[off : off + 9], ctx.cmd.reference)
+    assert critic[: len(actor)] == actor  # the critic adds privileged blocks after the actor's
+    sizes = dict(critic)
+    assert sizes["legs_history"] == 10 * 2 * N_LEGS and sizes["action_history"] == 3 * N_LEGS
+    assert sizes["partial_reference"] == SPEC.ref_dim and sizes["contact_history"] == 10 * len(SPEC.feet)
+    # Without noise the critic starts with exactly the actor's vector, and the partial reference
+    # block is (h, roll, pitch, arm joints).
+    assert np.array_equal(ob.critic()[: len(ob.actor())], ob.actor())
+    off = sum(n for _, n in actor[:5])
+    assert np.allclose(ob.actor()[off : off + SPEC.ref_dim], ctx.cmd.reference)
 
 
 def test_actor_is_noisy_and_critic_is_not():
-    ob = ObservationBuilder(ObservationConfig(), 12, 6, 12, 4)
+    ob = builder()
     ctx = ctx_of()
     ob.reset(ctx, np.random.default_rng(0), noise_scale=1.0)
     n = len(ob.actor())
     assert not np.allclose(ob.actor(), ob.critic()[:n])
-    ob2 = ObservationBuilder(ObservationConfig(), 12, 6, 12, 4)
+    ob2 = builder()
     ob2.reset(ctx, np.random.default_rng(1), noise_scale=0.0)
     assert np.allclose(ob.critic(), ob2.critic())
 
 
 def test_action_history_order():
-    ob = ObservationBuilder(ObservationConfig(), 12, 6, 12, 4)
+    ob = builder()
     rng = np.random.default_rng(0)
     ob.reset(ctx_of(), rng, 0.0)
     for k in (1.0, 2.0):
-        ob.update(ctx_of(), np.full(12, k), rng, 0.0)
+        ob.update(ctx_of(), np.full(N_LEGS, k), rng, 0.0)
     layout = ob.layout()
     off = sum(n for _, n in layout[:3])
-    acts = ob.actor()[off : off + 36].reshape(3, 12)
+    acts = ob.actor()[off : off + 3 * N_LEGS].reshape(3, N_LEGS)
     assert acts[:, 0].tolist() == [2.0, 1.0, 0.0]
 
 
@@ -254,7 +262,7 @@ def test_curriculum_factor_grows_monotonically_to_one():
     assert f[0] == pytest.approx(0.3)
     assert all(a < b for a, b in zip(f, f[1:]))
     assert f[-1] > 0.999
-    assert progress(cfg, 0.3) == pytest.approx(0.0) and progress(cfg, 1.0) == pytest.approx(1.0)
+    assert curriculum_progress(cfg, 0.3) == pytest.approx(0.0) and curriculum_progress(cfg, 1.0) == pytest.approx(1.0)
 
 
 def test_command_ranges_widen_to_the_paper_ranges():
@@ -285,6 +293,22 @@ def test_arm_targets_near_home_or_over_the_whole_arm_range():
     far = np.any(np.abs(mixed - SPEC.nominal_arm) > 1.0, axis=1).mean()
     assert 0.25 < far < 0.6  # about half the episodes
     assert np.array_equal(arms(0.0, seed=5), arms(0.0, seed=5))
+
+
+def test_whole_range_arm_targets_can_be_drawn_clear_of_the_body():
+    check = ArmBodyCollision.from_spec(SPEC)
+
+    def arms(avoid: bool) -> np.ndarray:
+        sampler = CommandSampler(SPEC, CommandRanges(arm_uniform_prob=1.0, arm_avoid_body=avoid))
+        rng = np.random.default_rng(3)
+        return np.array([sampler.sample(rng, 1.0).arm for _ in range(400)])
+
+    anywhere, clear = arms(False), arms(True)
+    assert check.check(anywhere).sum() >= 5  # about 5 % of uniform postures reach into the body
+    assert not check.check(clear).any()
+    low, high = SPEC.ref_low[3:], SPEC.ref_high[3:]
+    assert np.all((low <= clear) & (clear <= high))
+    assert np.all(clear.std(axis=0) > 0.25 * (high - low))  # still the whole range, less the body
 
 
 def test_ee_target_is_fk_of_the_partial_reference():
@@ -332,3 +356,30 @@ def test_velocity_kernel_width_comes_from_the_config():
         cfg = R.RewardConfig(velocity_sigma=sigma)
         _, parts = R.Reward(cfg)(ctx)
         assert parts["velocity_tracking"] == pytest.approx(cfg.velocity_tracking * math.exp(-0.25 / sigma))
+
+
+# ---- reward declarations -------------------------------------------------------------------
+def test_each_reward_term_is_one_config_field_with_its_function_group_and_params():
+    cfg = R.RewardConfig()
+    terms = R.declared_terms(cfg)
+    names = [f.name for f in dataclasses.fields(cfg)]
+    assert [n for n, _ in terms] == [n for n in names if n not in ("velocity_sigma", "ee_pose_sigma")]
+    for name, t in terms:
+        assert t.group in ("pos", "neg") and callable(t.func)
+        assert all(f in names and f not in dict(terms) for f in t.params.values())  # parameters are plain fields
+    assert dict(terms)["velocity_tracking"].params == {"sigma": "velocity_sigma"}
+    # The weight is the field: ``--set env.rewards.torque=0`` switches the term off.
+    set_key(cfg, "torque", "0")
+    assert "torque" not in R.Reward(cfg).names
+
+
+def test_a_term_added_later_keeps_artifact_ids_at_weight_zero():
+    @dataclasses.dataclass
+    class Extended(R.RewardConfig):
+        extra_torque: float = R.term(R.torque, "neg", 0.0, added=True)
+
+    assert id_dict(Extended()) == id_dict(R.RewardConfig())  # off by default: old ids stand
+    assert id_dict(Extended(extra_torque=1e-4))["extra_torque"] == 1e-4
+    assert R.Reward(Extended(extra_torque=1e-4)).names[-1] == "extra_torque"
+    with pytest.raises(ValueError, match="weight 0"):
+        R.term(R.torque, "neg", 1.0, added=True)

@@ -55,12 +55,25 @@ def check_structure(manifest: Any, where: str) -> dict:
 
 
 def _first_problem(m: dict) -> str | None:
-    if not is_plain_name(m["kind"]):
-        return f"kind {m['kind']!r} is not a plain name"
+    """The first thing wrong with a manifest that has the required keys, or None: the header,
+    then the file records, then the input records."""
+    return _header_problem(m) or _files_problem(m["files"]) or _inputs_problem(m["inputs"])
+
+
+def _id_problem(value: Any, what: str) -> str | None:
     try:
-        check_id(m["id"], "id")
+        check_id(value, what)
     except PakeError as exc:
         return str(exc)
+    return None
+
+
+def _header_problem(m: dict) -> str | None:
+    if not is_plain_name(m["kind"]):
+        return f"kind {m['kind']!r} is not a plain name"
+    bad_id = _id_problem(m["id"], "id")
+    if bad_id:
+        return bad_id
     for key in ("files", "config", "inputs", "robot"):
         if not isinstance(m[key], dict):
             return f"{key} is not an object"
@@ -71,22 +84,29 @@ def _first_problem(m: dict) -> str | None:
             return f"{key} is not a string"
     if MANIFEST_HASH in m and not (isinstance(m[MANIFEST_HASH], str) and _SHA256.fullmatch(m[MANIFEST_HASH])):
         return f"{MANIFEST_HASH} is not a sha256"
-    for rel, rec in m["files"].items():
+    return None
+
+
+def _files_problem(files: dict) -> str | None:
+    for rel, rec in files.items():
         if not is_inner_path(rel) or rel == MANIFEST:
             return f"files: {rel!r} is not a relative path inside the artifact"
         if not isinstance(rec, dict) or not isinstance(rec.get("sha256"), str) or not _SHA256.fullmatch(rec["sha256"]):
             return f"files: {rel} has no sha256"
         if not _is_int(rec.get("size")) or rec["size"] < 0:
             return f"files: {rel} has no size"
-    for name, rec in m["inputs"].items():
+    return None
+
+
+def _inputs_problem(inputs: dict) -> str | None:
+    for name, rec in inputs.items():
         if not is_plain_name(name) or not isinstance(rec, dict):
             return f"inputs: {name!r} is not an input record"
         if not is_plain_name(rec.get("kind")):
             return f"inputs.{name}.kind {rec.get('kind')!r} is not a plain name"
-        try:
-            check_id(rec.get("id"), f"inputs.{name}.id")
-        except PakeError as exc:
-            return str(exc)
+        bad_id = _id_problem(rec.get("id"), f"inputs.{name}.id")
+        if bad_id:
+            return bad_id
         if not isinstance(rec.get("content_hash"), str) or not _HEX.fullmatch(rec["content_hash"]):
             return f"inputs.{name}.content_hash is not a hash"
     return None

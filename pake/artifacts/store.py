@@ -9,6 +9,7 @@ missing, incomplete, corrupted files, and a manifest that is malformed
 
 from __future__ import annotations
 
+import builtins
 import datetime as _dt
 import hashlib
 import json
@@ -20,6 +21,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+from pake.artifacts.atomic import swap_dir, write_atomic
 from pake.artifacts.identity import (
     MANIFEST,
     MANIFEST_HASH,
@@ -282,7 +284,7 @@ class ArtifactStore:
                         continue
         return arts
 
-    def unreadable(self) -> list[str]:
+    def unreadable(self) -> builtins.list[str]:  # ``list`` here is the method above
         """Why each directory whose ``manifest.json`` exists but is rejected is not an artifact.
 
         :meth:`list` skips them (they are not artifacts), but one that was committed and then
@@ -332,8 +334,9 @@ class ArtifactBuilder:
         metrics: dict | None = None,
         known_hashes: dict[str, str] | None = None,
     ) -> Artifact:
-        """Hash every file (reusing ``known_hashes``), write the manifest with its own hash,
-        rename into place. Refused if the manifest would not reproduce the id (a stage bug)."""
+        """Hash every file (reusing ``known_hashes``), write the manifest with its own hash, swap
+        into place (:func:`~pake.artifacts.atomic.swap_dir`). Refused if the manifest would not
+        reproduce the id (a stage bug)."""
         rels = _list_files(self.dir)
         known = {r: h for r, h in (known_hashes or {}).items() if r in rels}
         hashes = {**hash_files(self.dir, [r for r in rels if r not in known]), **known}
@@ -354,17 +357,9 @@ class ArtifactBuilder:
         check_structure(manifest, f"{self.kind} {self.id}")
         if (problem := id_problem(manifest)) is not None:
             raise PakeError(f"{self.kind} {self.id}: not committed, {problem}")
-        tmp_manifest = self.dir / (MANIFEST + ".tmp")
-        tmp_manifest.write_text(json.dumps(manifest, indent=2) + "\n")
-        tmp_manifest.rename(self.dir / MANIFEST)
+        write_atomic(self.dir / MANIFEST, json.dumps(manifest, indent=2) + "\n")
         final = self.store.path(self.kind, self.id)
-        if final.exists():  # --force rebuild: move the old one aside first, then drop it
-            trash = final.with_name(f".old-{self.id}-{os.getpid()}")
-            final.rename(trash)
-            self.dir.rename(final)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            self.dir.rename(final)
+        swap_dir(self.dir, final)  # a --force rebuild replaces the old one only once this is whole
         return Artifact(final, manifest)
 
     def abort(self) -> None:

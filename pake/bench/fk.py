@@ -16,7 +16,7 @@ from pake.kinematics.pk_chain import PkPartialChain
 from pake.kinematics.self_collision import ArmBodyCollision
 from pake.robot import load_spec
 
-TARGETS = {"fk_vs_pk": 10.0, "e2e_pairs_per_s": 2_000_000}  # issue targets on a 2-core machine
+TARGETS = {"fk_vs_pk": 10.0, "e2e_pairs_per_s": 2_000_000}  # targets on a 2-core machine (docs/design.md#benchmarks)
 
 
 def _rate(fn, batch: int, seconds: float) -> float:
@@ -48,6 +48,7 @@ def _gen_dataset(e2e_pairs: int, workers: int, reject: bool, tmp_root: Path | No
         )
         t0 = time.perf_counter()
         art = gen_dataset.run(opts, workers=workers)
+        assert art is not None  # the whole dataset (None is for a run of one shard)
         return time.perf_counter() - t0, sum(f["size"] for f in art.manifest["files"].values())
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

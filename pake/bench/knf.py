@@ -26,12 +26,12 @@ def _rate(fn, items: int, seconds: float) -> float:
     return best
 
 
-def untrained_knf(spec) -> Knf:
-    """Speed does not depend on the weights: a freshly initialised local-profile flow."""
+def untrained_knf(spec, profile: str = "local") -> Knf:
+    """Speed does not depend on the weights: a freshly initialised flow of the ``profile``'s size."""
     from stages.common import StageOptions, resolve_config
     from stages.train_knf import PROFILES, KnfConfig, build_flow
 
-    cfg: KnfConfig = resolve_config(KnfConfig, PROFILES, StageOptions(profile="local"))
+    cfg: KnfConfig = resolve_config(KnfConfig, PROFILES, StageOptions(profile=profile))
     stats = {"mean": [0.3, 0.0, 0.8], "std": [0.25, 0.29, 0.28]}
     knf = Knf(build_flow(cfg, spec.ref_dim), Normalizer.from_dataset(spec, stats), spec)
     for p in knf.flow.parameters():

@@ -29,10 +29,14 @@ def machine_info() -> dict:
     return info
 
 
-def result(name: str, metrics: dict, ratios: dict, targets: dict | None = None) -> dict:
+def result(name: str, metrics: dict, ratios: dict, targets: dict | None = None, limits: dict | None = None) -> dict:
+    """``targets``: floors a measure should reach (throughputs); ``limits``: ceilings it should
+    stay under (latencies)."""
     out = {"bench": name, "metrics": metrics, "ratios": ratios, "machine": machine_info()}
     if targets:
         out["targets"] = targets
+    if limits:
+        out["limits"] = limits
     return out
 
 
@@ -40,7 +44,7 @@ def emit(res: dict, as_json: bool, out: Console, err: Console) -> None:
     if as_json:
         print(json.dumps(res))
         return
-    targets = res.get("targets", {})
+    targets, limits = res.get("targets", {}), res.get("limits", {})
     table = Table(
         title=f"pake bench {res['bench']}  ({res['machine']['cpus']} CPUs, {res['machine'].get('cpu_model', '')})"
     )
@@ -48,14 +52,15 @@ def emit(res: dict, as_json: bool, out: Console, err: Console) -> None:
         table.add_column(col, justify="right" if col != "measure" else "left")
     for group in ("metrics", "ratios"):
         for k, v in res[group].items():
-            t = targets.get(k)
-            met = "" if t is None else ("[green]yes[/]" if v >= t else "[red]no[/]")
-            table.add_row(
-                escape(k),
-                _fmt(v),
-                "" if t is None else f"≥ {t:,}",
-                met,
-            )
+            t, lim = targets.get(k), limits.get(k)
+            if t is not None:
+                goal, ok = f"≥ {t:,}", v >= t
+            elif lim is not None:
+                goal, ok = f"≤ {lim:,}", v <= lim
+            else:
+                goal, ok = "", None
+            met = "" if ok is None else ("[green]yes[/]" if ok else "[red]no[/]")
+            table.add_row(escape(k), _fmt(v), goal, met)
     out.print(table)
 
 

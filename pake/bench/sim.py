@@ -17,16 +17,16 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import multiprocessing as mp
-import sys
 import time
 
 import numpy as np
 import torch
 
 from pake.robot import load_spec
+from pake.workers import context
 
-TARGETS = {"env_vs_raw": 0.5, "vec_env_steps_per_s": 3000, "ppo_steps_per_s": 2000}  # issue targets, 2 cores
+# Targets on a 2-core machine (docs/design.md#benchmarks).
+TARGETS = {"env_vs_raw": 0.5, "vec_env_steps_per_s": 3000, "ppo_steps_per_s": 2000}
 
 
 def _timed(fn, seconds: float) -> float:
@@ -79,7 +79,7 @@ def _rate_into(queue, fn, seconds: float, barrier) -> None:
 
 def _parallel(fn, seconds: float, processes: int) -> float:
     """The summed rate of ``fn`` run in ``processes`` processes at the same time."""
-    ctx = mp.get_context("fork" if sys.platform == "linux" else "spawn")
+    ctx = context()
     queue, barrier = ctx.Queue(), ctx.Barrier(processes)
     procs = [ctx.Process(target=_rate_into, args=(queue, fn, seconds, barrier)) for _ in range(processes)]
     for proc in procs:
@@ -126,15 +126,17 @@ def bench_sim(seconds: float, n_envs: int, workers: int, ppo_iterations: int) ->
     env_single_rate = _env_rate(LLCEnv(spec, LLCEnvConfig()), rng, seconds)
 
     vec = BatchedSubprocVecEnv(
-        functools.partial(make_env, spec.path, LLCEnvConfig()),
+        functools.partial(make_env, str(spec.path), LLCEnvConfig()),
         n_envs,
         workers,
-        functools.partial(make_batch, spec.path, LLCEnvConfig()),
+        functools.partial(make_batch, str(spec.path), LLCEnvConfig()),
         two_part=False,
     )
     vec.seed(0)
     vec.reset()
-    batch = rng.normal(0.0, 0.3, (n_envs, *vec.action_space.shape)).astype(np.float32)
+    act_shape = vec.action_space.shape
+    assert act_shape is not None  # a Box
+    batch = rng.normal(0.0, 0.3, (n_envs, *act_shape)).astype(np.float32)
     vec_rate = _timed(lambda: vec.step(batch), seconds) * n_envs
     vec.close()
 

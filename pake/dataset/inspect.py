@@ -10,6 +10,7 @@ from rich.table import Table
 
 from pake.artifacts import Artifact
 from pake.dataset.store import Dataset, aggregate_stats, read_marker
+from pake.errors import PakeError
 
 
 def sample_rows(data: Dataset, max_points: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -32,7 +33,13 @@ def _stats(art: Artifact, data: Dataset) -> dict:
     stats = art.metrics.get("stats")
     if stats is None:  # older manifests: aggregate from the shard markers
         n_shards = -(-len(data) // data.shard_size)
-        stats = aggregate_stats([read_marker(art.path, s, check_hashes=False) for s in range(n_shards)])
+        markers = [read_marker(art.path, s, check_hashes=False) for s in range(n_shards)]
+        missing = [s for s, m in enumerate(markers) if m is None]
+        if missing:
+            raise PakeError(
+                f"dataset {art.id}: no column statistics in the manifest, and shards {missing} lack a marker"
+            )
+        stats = aggregate_stats([m for m in markers if m is not None])
     return stats
 
 

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 import zarr
 
+from pake.artifacts.atomic import write_atomic
 from pake.artifacts.store import file_sha256
 from pake.errors import PakeError
 
@@ -72,7 +73,16 @@ def ensure_store(root: Path, plan: ShardPlan, attrs: dict) -> None:
 
 def chunk_files(group: zarr.Group, shard: int) -> list[str]:
     """Paths (relative to the artifact) of the chunk files that hold one shard."""
-    return [f"{ZARR_DIR}/{name}/{group[name].metadata.encode_chunk_key((shard, 0))}" for name in ("q", "pose")]
+    return [f"{ZARR_DIR}/{name}/{_array(group, name).metadata.encode_chunk_key((shard, 0))}" for name in ("q", "pose")]
+
+
+def _array(group: zarr.Group, name: str) -> zarr.Array:
+    """The store's array ``name`` (zarr types a member as an array or a group); a group there is
+    a ValueError, which :meth:`Dataset.open` reports as a store it cannot open."""
+    found = group[name]
+    if not isinstance(found, zarr.Array):
+        raise ValueError(f"{name} is not an array")
+    return found
 
 
 def marker_path(root: Path, shard: int) -> Path:
@@ -110,8 +120,8 @@ def update_attrs(root: Path, attrs: dict) -> None:
 def write_shard(root: Path, shard: int, start: int, q: np.ndarray, pose: np.ndarray, stats: dict) -> dict:
     """Write one shard's chunks, hash them and atomically drop its completion marker."""
     group = zarr.open_group(root / ZARR_DIR, mode="r+")
-    group["q"][start : start + len(q)] = q
-    group["pose"][start : start + len(pose)] = pose
+    _array(group, "q")[start : start + len(q)] = q
+    _array(group, "pose")[start : start + len(pose)] = pose
     marker = {
         "shard": shard,
         "start": start,
@@ -121,9 +131,7 @@ def write_shard(root: Path, shard: int, start: int, q: np.ndarray, pose: np.ndar
     }
     path = marker_path(root, shard)
     path.parent.mkdir(exist_ok=True)
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps(marker))
-    tmp.rename(path)
+    write_atomic(path, json.dumps(marker))
     return marker
 
 
@@ -176,7 +184,7 @@ class Dataset:
     def open(cls, artifact_path: Path) -> Dataset:
         try:
             group = zarr.open_group(Path(artifact_path) / ZARR_DIR, mode="r")
-            return cls(Path(artifact_path), group["q"], group["pose"], dict(group.attrs))
+            return cls(Path(artifact_path), _array(group, "q"), _array(group, "pose"), dict(group.attrs))
         except (FileNotFoundError, KeyError, ValueError) as exc:
             raise PakeError(f"dataset {artifact_path}: cannot open {ZARR_DIR} ({exc})") from exc
 
@@ -191,4 +199,4 @@ class Dataset:
         """One shard's (q, pose) as NumPy arrays: the unit of streaming reads."""
         start = i * self.shard_size
         stop = min(start + self.shard_size, len(self))
-        return self.q[start:stop], self.pose[start:stop]
+        return np.asarray(self.q[start:stop]), np.asarray(self.pose[start:stop])

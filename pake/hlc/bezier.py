@@ -67,7 +67,11 @@ def uniform_references(spec: RobotSpec, rng: np.random.Generator, n: int) -> np.
 
 
 def sample_trajectory(
-    chain: PartialChain, spec: RobotSpec, rng: np.random.Generator, duration: float, weights=WEIGHT_RANGE
+    chain: PartialChain,
+    spec: RobotSpec,
+    rng: np.random.Generator,
+    duration: float,
+    weights: tuple[float, float] = WEIGHT_RANGE,
 ) -> RationalBezier:
     q = uniform_references(spec, rng, 4)
     with torch.no_grad():

@@ -26,13 +26,12 @@ from typing import Literal
 import gymnasium as gym
 import numpy as np
 import torch
-from gymnasium.utils import seeding
 
 from pake import ranges
 from pake.eval.metrics import orientation_error, position_error
 from pake.hlc.bezier import WEIGHT_RANGE, RationalBezier, sample_trajectory
-from pake.llc.env import LLCEnv, LLCEnvConfig, one_env_only
-from pake.mdp.commands import Commands, lerp_range
+from pake.llc.env import LLCEnv, LLCEnvConfig, env_generator, one_env_only
+from pake.mdp.commands import N_TORSO, Commands, lerp_range
 from pake.mdp.frames import quat_wxyz_to_matrix
 from pake.mdp.rewards import NEG_GAIN
 from pake.robot import RobotSpec
@@ -58,6 +57,13 @@ class HLCEnvConfig:
         low, high = self.bezier_weights
         ranges.positive(f"{key}.bezier_weights[0]", low)
         ranges.between(f"{key}.bezier_weights[1]", high, low)
+
+
+def latent_from_action(action, cfg: HLCEnvConfig):
+    """z = λ·tanh(clip(a)) (Eq. 1) of a NumPy array or a torch tensor: one formula for the system
+    env and the exported HLC graph (pake/deploy/export.py), which traces it."""
+    xp = torch if isinstance(action, torch.Tensor) else np
+    return cfg.latent_scale * xp.tanh(xp.clip(action, -cfg.action_clip, cfg.action_clip))
 
 
 def sample_velocity(rng: np.random.Generator, cfg: LLCEnvConfig) -> np.ndarray:
@@ -90,7 +96,7 @@ class SystemEnv(gym.Env):
         self.llc.set_curriculum(1.0)  # curriculum factors at their maximum (Sec. III-D.2)
         self.robot = spec
         self.observation_space = self.llc.observation_space
-        dim = knf.latent_dim if learner == "hlc" else self.llc.action_space.shape[0]
+        dim = knf.latent_dim if learner == "hlc" else self.llc.n_legs  # the LLC acts on the legs
         clip = cfg.action_clip if learner == "hlc" else cfg.llc.action_clip
         self.action_space = gym.spaces.Box(-clip, clip, (dim,), np.float32)
         n = num_envs
@@ -123,14 +129,20 @@ class SystemEnv(gym.Env):
         """z = λ·tanh(a) (Eq. 1, of one action or a batch); no HLC → z = 0."""
         if hlc_action is None:
             return np.zeros(self.knf.latent_dim)
-        a = np.clip(hlc_action, -self.cfg.action_clip, self.cfg.action_clip)
-        return self.cfg.latent_scale * np.tanh(a)
+        return latent_from_action(hlc_action, self.cfg)
 
     def decode(self, z: np.ndarray, pose: np.ndarray) -> np.ndarray:
         return _decode_many(self.knf, z[None], pose[None])[0]
 
+    def trajectory(self, j: int = 0) -> RationalBezier:
+        """Env ``j``'s EE target trajectory, drawn (or given) at its reset."""
+        traj = self.trajs[j]
+        if traj is None:
+            raise RuntimeError(f"SystemEnv: env {j} has no trajectory yet; reset it first")
+        return traj
+
     def target_pose(self, j: int = 0) -> np.ndarray:
-        return self.trajs[j].pose(self.llc.steps[j] * self.cfg.llc.world.control_dt)
+        return self.trajectory(j).pose(self.llc.steps[j] * self.cfg.llc.world.control_dt)
 
     def _prepare(self, rows: np.ndarray) -> None:
         """Decode these envs' references for their coming LLC step (current EE target, one
@@ -165,9 +177,7 @@ class SystemEnv(gym.Env):
     def reset_env(self, j: int, seed: int | None = None, options: dict | None = None):
         """A new episode in env ``j`` (options: ``trajectory``, a :class:`RationalBezier`, and
         ``velocity``, the base velocity command); returns env ``j``'s observation and info."""
-        if seed is not None or self.rngs[j] is None:
-            self.rngs[j] = seeding.np_random(seed)[0]
-        rng = self.rngs[j]
+        rng = env_generator(self.rngs, j, seed)
         options = options or {}
         self.trajs[j] = traj = options.get("trajectory") or sample_trajectory(
             self.knf.chain, self.robot, rng, self.cfg.llc.episode_s, self.cfg.bezier_weights
@@ -179,8 +189,8 @@ class SystemEnv(gym.Env):
         standing = bool(np.linalg.norm(vel) < self.cfg.llc.commands.standing_speed)
         cmd = Commands(
             vel=vel,
-            base=ref0[:3],
-            arm=ref0[3:],
+            base=ref0[:N_TORSO],
+            arm=ref0[N_TORSO:],
             ee_pos=pose0[:3],
             ee_rot=quat_wxyz_to_matrix(pose0[3:]),
             standing=standing,
@@ -224,7 +234,12 @@ class SystemEnv(gym.Env):
                 if ended.all():
                     break
             return out, totals, terminated, truncated, infos
-        llc_actions = actions if self.learner == "llc" else self.llc_policy(self.llc.observation_batch())
+        if self.learner != "llc":
+            llc_actions = self.llc_policy(self.llc.observation_batch())
+        elif actions is None:
+            raise ValueError("SystemEnv.step_batch: the learning LLC's actions are needed (learner='llc')")
+        else:
+            llc_actions = actions
         out, totals, terminated, truncated, infos = self._llc_step(llc_actions)
         ended = terminated | truncated
         self._summarize(np.flatnonzero(ended), infos)

@@ -87,6 +87,16 @@ def _const(m: np.ndarray) -> Mat:
     return [[float(x) for x in row] for row in out]
 
 
+def _const_rows(m: np.ndarray) -> tuple[tuple[float, ...], ...]:
+    """:func:`_const` as the nested tuples a (frozen) compiled chain stores."""
+    return tuple(tuple(float(x) for x in row) for row in _const(m))
+
+
+def _vec3(v: np.ndarray) -> tuple[float, float, float]:
+    x, y, z = v.tolist()
+    return x, y, z
+
+
 def _axis_rotation(axis: np.ndarray, c: torch.Tensor, s: torch.Tensor) -> Mat:
     """Rotation by an angle with cosine c and sine s about a unit axis (Rodrigues)."""
     x, y, z = (float(v) for v in axis)
@@ -162,13 +172,11 @@ class PartialChain:
                 acc_r, acc_p = r, p
                 continue
             kind = "prismatic" if j.type == "prismatic" else "revolute"
-            joints.append(
-                ChainJoint(j.name, kind, tuple(p.tolist()), tuple(map(tuple, _const(r))), j.axis, index[j.name])
-            )
+            joints.append(ChainJoint(j.name, kind, _vec3(p), _const_rows(r), j.axis, index[j.name]))
             acc_r, acc_p = np.eye(3), np.zeros(3)
-        return cls(tuple(joints), tuple(acc_p.tolist()), tuple(map(tuple, _const(acc_r))), spec.ref_dim)
+        return cls(tuple(joints), _vec3(acc_p), _const_rows(acc_r), spec.ref_dim)
 
-    def forward(self, q: torch.Tensor) -> tuple[list[Entry], Mat]:
+    def forward(self, q: torch.Tensor) -> tuple[list[torch.Tensor], list[list[torch.Tensor]]]:
         """EE position entries [x, y, z] and rotation entries R[i][j], each an (N,) tensor."""
         if q.ndim != 2 or q.shape[1] != self.dof:
             raise ValueError(f"partial reference must be (N, {self.dof}), got {tuple(q.shape)}")

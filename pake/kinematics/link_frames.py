@@ -34,6 +34,10 @@ Vec = list[Entry]
 Frame = tuple[Mat, Vec]  # rotation entries R[i][j] and origin [x, y, z], base-link frame
 
 
+def _floats(v: np.ndarray) -> Vec:
+    return [float(x) for x in v]
+
+
 def transform(rpy: Sequence[float], xyz: Sequence[float]) -> np.ndarray:
     """4×4 homogeneous transform of a URDF ``<origin rpy xyz>``."""
     t = np.eye(4)
@@ -98,7 +102,7 @@ class LinkFrames:
                         f"{urdf.path}: link {link!r} moves with joint {j.name!r}, which is not one of {what}"
                     )
                 if j.name not in of_joint:
-                    rot, xyz = _const(acc[:3, :3]), [float(v) for v in acc[:3, 3]]
+                    rot, xyz = _const(acc[:3, :3]), _floats(acc[:3, 3])
                     axis = np.asarray(j.axis, dtype=np.float64)
                     steps.append(_Step(f, rot, xyz, axis, column[j.name], j.type == "prismatic"))
                     of_joint[j.name] = len(steps)

@@ -180,7 +180,8 @@ class ArmBodyCollision:
         with torch.no_grad():
             hit, pen = self._check(q.to(torch.float32), depth)
         if as_numpy:
-            hit, pen = hit.numpy(), pen.numpy()
+            hit_np, pen_np = hit.numpy(), pen.numpy()
+            return (hit_np, pen_np) if depth else hit_np
         return (hit, pen) if depth else hit
 
     def check_reference(self, q_ref, depth: bool = False):

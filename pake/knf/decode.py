@@ -25,7 +25,7 @@ MODEL_FILE = "knf.safetensors"  # weights + a JSON header (pake.safe_io): loadin
 OLD_MODEL_FILE = "knf.pt"  # the torch.save format of earlier releases, refused
 MODEL_FORMAT = 1
 Latent = Literal["zero", "gaussian", "tanh", "uniform"]
-# Default latent scales: 0.75 is IKFlow's evaluation scale (reference/knf.md §5); 0.7 is the
+# Default latent scales: 0.75 is IKFlow's evaluation scale (docs/knf.md#latent-scales); 0.7 is the
 # paper's λ_latent_scale (Sec. III-D.1, Eq. 1).
 DEFAULT_SCALE = {"zero": 0.0, "gaussian": 0.75, "tanh": 0.7, "uniform": 0.7}
 # Rows per flow pass: 4096 × hidden activations stay in cache. On the 2-core machine this took
@@ -135,16 +135,18 @@ class Knf:
                 f"decode: expected z (N, {self.latent_dim}) and pose (N, {POSE_DIM}), "
                 f"got {tuple(z.shape)} and {tuple(pose.shape)}"
             )
-        c = self.condition(pose)
-        x = torch.cat(
-            [self.flow.inverse(zc, cc) for zc, cc in zip(z.float().split(DECODE_CHUNK), c.split(DECODE_CHUNK))]
-        )
-        q = self.norm.q_from_x(x[:, : self.ref_dim])
-        if clamp or refine:
-            q = q.clamp(self.low, self.high)
+        rows = zip(z.float().split(DECODE_CHUNK), pose.split(DECODE_CHUNK))
+        q = torch.cat([self.decode_rows(zc, pc, clamp=bool(clamp or refine)) for zc, pc in rows])
         if refine:
             q = self.refine(q, pose, refine, damping)
         return q
+
+    def decode_rows(self, z: torch.Tensor, pose: torch.Tensor, clamp: bool = True) -> torch.Tensor:
+        """The decode itself, of one chunk and without checks: what :meth:`decode` runs per chunk
+        and what the deployment export traces into its KNF-decoder graph (pake/deploy/export.py)."""
+        x = self.flow.inverse(z, self.condition(pose))
+        q = self.norm.q_from_x(x[:, : self.ref_dim])
+        return q.clamp(self.low, self.high) if clamp else q
 
     def refine(self, q: torch.Tensor, pose: torch.Tensor, steps: int, damping: float = 1e-3) -> torch.Tensor:
         """k DLS steps towards ``pose`` within limits (see :mod:`pake.knf.refine`)."""
@@ -171,7 +173,7 @@ class Knf:
 
 
 def flow_hparams(flow: KnfFlow) -> dict:
-    block = flow.couplings[0]
+    block = flow.coupling(0)
     linears = [m for m in block.net1 if isinstance(m, torch.nn.Linear)]
     return {
         "dim": flow.dim,

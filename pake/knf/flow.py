@@ -1,6 +1,6 @@
 """The KNF's invertible network (paper Sec. III-B.2): GLOW affine couplings with fixed permutations.
 
-Plain torch, following IKFlow's design (reference/knf.md §1): ``n_layers`` × [fixed random
+Plain torch, following IKFlow's design (docs/knf.md#coupling-architecture): ``n_layers`` × [fixed random
 permutation → two-sided affine coupling], the condition concatenated to every coefficient net's
 input, log-scales soft-clamped as ``clamp · 0.636 · atan(s)``, a standard-normal base. There is
 no ActNorm or 1×1 layer, as in IKFlow. "Forward" maps data x to latent z (training, NLL);
@@ -10,6 +10,7 @@ no ActNorm or 1×1 layer, as in IKFlow. "Forward" maps data x to latent z (train
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import torch
 from torch import nn
@@ -89,10 +90,14 @@ class KnfFlow(nn.Module):
             logdet = logdet + ld
         return x, logdet
 
+    def coupling(self, i: int) -> GlowCoupling:
+        """Coupling ``i`` as what it is: indexing an ``nn.ModuleList`` is typed as a plain ``nn.Module``."""
+        return cast(GlowCoupling, self.couplings[i])
+
     def inverse(self, z: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
         """z → x (the decoding direction)."""
         for i in reversed(range(len(self.couplings))):
-            z = self.couplings[i].inverse(z, c)[:, getattr(self, f"inv{i}")]
+            z = self.coupling(i).inverse(z, c)[:, getattr(self, f"inv{i}")]
         return z
 
     def nll(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:

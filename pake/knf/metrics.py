@@ -1,4 +1,4 @@
-"""KNF accuracy and diversity metrics (docs/design.md, IKFlow protocol in reference/knf.md §7)."""
+"""KNF accuracy and diversity metrics (docs/design.md#metrics; IKFlow's protocol: docs/knf.md#evaluation-protocol)."""
 
 from __future__ import annotations
 

@@ -20,6 +20,7 @@ import torch
 
 from pake.errors import PakeError
 from pake.kinematics.rotations import quat_to_matrix
+from pake.robot import RobotSpec
 
 POSE_DIM = 7  # (x, y, z, qw, qx, qy, qz) in the heading frame H
 COND_DIM = 3 + 6  # position + rot6d, before the SoftFlow noise level
@@ -38,11 +39,11 @@ class Normalizer:
 
     q_low: tuple[float, ...]
     q_high: tuple[float, ...]
-    pos_mean: tuple[float, float, float]
-    pos_std: tuple[float, float, float]
+    pos_mean: tuple[float, ...]  # (3,): x, y, z
+    pos_std: tuple[float, ...]  # (3,)
 
     @classmethod
-    def from_dataset(cls, spec, pose_stats: dict) -> Normalizer:
+    def from_dataset(cls, spec: RobotSpec, pose_stats: dict) -> Normalizer:
         """x from the spec's limits, positions from the dataset's column statistics."""
         return cls(
             tuple(map(float, spec.ref_low)),

@@ -1,4 +1,4 @@
-"""Batched damped-least-squares refinement of decoded references (beyond the paper; issue 3).
+"""Batched damped-least-squares refinement of decoded references (beyond the paper; docs/knf.md).
 
 A few Gauss–Newton steps Δq = D·J_nᵀ(J_n J_nᵀ + λ²I)⁻¹·e on the 6-D pose error e, with J the
 geometric Jacobian of our FK chain (:class:`PartialChain`) and D the half-ranges

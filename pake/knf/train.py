@@ -1,5 +1,5 @@
 """Pieces of the KNF training loop: the shard stream, SoftFlow, the NaN guard, the LR schedule,
-checkpoints and validation. ``stages/train_knf.py`` wires them together.
+checkpoints and validation. :class:`pake.knf.trainer.KnfTrainer` wires them together.
 
 Every random choice (data order, padding, SoftFlow noise) is a pure function of (seed, step),
 so a run resumed from a checkpoint continues exactly as an uninterrupted one would, and a run
@@ -18,7 +18,9 @@ import torch
 from pake.dataset.sampling import chunk_seed
 from pake.dataset.store import Dataset
 from pake.errors import PakeError
+from pake.knf.decode import Knf, Latent, draw_latent
 from pake.knf.flow import KnfFlow
+from pake.knf.metrics import pose_errors
 from pake.knf.normalize import Normalizer
 from pake.safe_io import flatten_optimizer, load_bundle, save_bundle, unflatten_optimizer
 
@@ -57,8 +59,9 @@ class ShardStream:
             raise PakeError(f"batch={batch}: larger than every dataset shard ({size} rows)")
 
     def _load(self, shard: int, rows: int, epoch: int) -> tuple[torch.Tensor, torch.Tensor]:
-        q, pose = self.data.shard(shard)
-        q, pose = torch.from_numpy(np.ascontiguousarray(q[:rows])), torch.from_numpy(np.ascontiguousarray(pose[:rows]))
+        q_np, pose_np = self.data.shard(shard)
+        q = torch.from_numpy(np.ascontiguousarray(q_np[:rows]))
+        pose = torch.from_numpy(np.ascontiguousarray(pose_np[:rows]))
         gen = torch.Generator().manual_seed(chunk_seed(self.seed, _EPOCH_STREAM + epoch, shard))
         perm = torch.randperm(rows, generator=gen)
         return self.norm.x_from_q(q)[perm], self.norm.condition(pose)[perm]
@@ -74,7 +77,8 @@ class ShardStream:
                 if offset >= n:
                     offset -= n
                     continue
-                x, c = self._load(*self.shards[k], epoch)
+                shard, rows = self.shards[k]
+                x, c = self._load(shard, rows, epoch)
                 for b in range(offset, n):
                     sl = slice(b * self.batch, (b + 1) * self.batch)
                     yield Batch(x[sl], c[sl])
@@ -96,7 +100,7 @@ def softflow_inputs(
     batch: Batch, width: int, sigma: float, pad_noise: float, gen: torch.Generator
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Pad x to the flow width with pad_noise·N(0, 1), add SoftFlow noise N(0, I)·v·sigma with
-    v ~ U(0, 1) per sample, and append v to the condition (Kim et al. 2020; reference/knf.md §2)."""
+    v ~ U(0, 1) per sample, and append v to the condition (Kim et al. 2020; docs/knf.md#softflow)."""
     b, d = batch.x.shape
     pad = pad_noise * torch.randn((b, width - d), generator=gen)
     x = torch.cat((batch.x, pad), dim=-1)
@@ -106,7 +110,7 @@ def softflow_inputs(
 
 
 def lr_at(step: int, lr: float, gamma: float, every: int) -> float:
-    """Step decay by optimisation step, not epoch (reference/knf.md §6)."""
+    """Step decay by optimisation step, not epoch (docs/knf.md#learning-rate-and-schedule)."""
     return lr * gamma ** (step // every)
 
 
@@ -192,12 +196,11 @@ def load_checkpoint(path: Path) -> dict:
 
 
 @torch.no_grad()
-def validate(knf, q_val: torch.Tensor, pose_val: torch.Tensor, n_poses: int, n_samples: int, seed: int) -> dict:
+def validate(
+    knf: Knf, q_val: torch.Tensor, pose_val: torch.Tensor, n_poses: int, n_samples: int, seed: int
+) -> dict[str, float]:
     """Held-out NLL (SoftFlow level 0) and FK errors of decoded references on held-out poses,
     at z = 0 and at the paper's latent 0.7·tanh(N(0, I)); medians in mm and degrees."""
-    from pake.knf.decode import draw_latent
-    from pake.knf.metrics import pose_errors
-
     gen = torch.Generator().manual_seed(chunk_seed(seed, _NOISE_STREAM - 1, 0))
     nll = []
     for start in range(0, len(q_val), 4096):
@@ -207,7 +210,8 @@ def validate(knf, q_val: torch.Tensor, pose_val: torch.Tensor, n_poses: int, n_s
         nll.append(knf.flow.nll(x, knf.condition(pose)))
     out = {"nll": float(torch.cat(nll).mean())}
     poses = pose_val[:n_poses]
-    for name, mode, n in (("z0", "zero", 1), ("tanh", "tanh", n_samples)):
+    modes: tuple[tuple[str, Latent, int], ...] = (("z0", "zero", 1), ("tanh", "tanh", n_samples))
+    for name, mode, n in modes:
         rep = poses.repeat_interleave(n, dim=0)
         q = knf.decode(draw_latent(mode, (len(rep), knf.latent_dim), None, gen), rep)
         pos, rot = pose_errors(knf.chain, q, rep)

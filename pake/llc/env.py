@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass, field
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -24,9 +25,9 @@ from gymnasium.utils import seeding
 
 from pake import ranges
 from pake.eval.metrics import orientation_error, position_error
-from pake.mdp.commands import CommandRanges, Commands, CommandSampler
+from pake.mdp.commands import N_TORSO, CommandRanges, Commands, CommandSampler
 from pake.mdp.context import FeetTimers, StepContext, build_context
-from pake.mdp.curriculum import CurriculumConfig, progress
+from pake.mdp.curriculum import CurriculumConfig, curriculum_progress
 from pake.mdp.frames import quat_wxyz_to_matrix
 from pake.mdp.observations import ObservationBuilder, ObservationConfig
 from pake.mdp.randomization import RandomizationConfig, sample_randomization
@@ -38,6 +39,15 @@ from pake.sim.world import RobotState, SimWorld, WorldConfig
 # Tracking errors (docs/design.md): torso velocity and partial reference, then the EE pose
 # against the FK of the commanded reference, in H: what the LLC alone reaches of an EE target.
 ERROR_NAMES = ("vel_xy", "yaw_rate", "height", "roll", "pitch", "ref_ee_pos", "ref_ee_ori")
+
+
+def env_generator(rngs: list[np.random.Generator | None], j: int, seed: int | None) -> np.random.Generator:
+    """Env ``j``'s generator for a new episode, kept in ``rngs[j]``: a new one seeded with ``seed``
+    when one is given or the env has none yet (unseeded then), else the one it has."""
+    rng = rngs[j]
+    if seed is not None or rng is None:
+        rng = rngs[j] = seeding.np_random(seed)[0]
+    return rng
 
 
 def one_env_only(env, what: str) -> None:
@@ -71,6 +81,13 @@ class LLCEnvConfig:
         ranges.positive(f"{key}.action_scale", self.action_scale)
         ranges.positive(f"{key}.action_clip", self.action_clip)
         ranges.non_negative(f"{key}.init_joint_noise", self.init_joint_noise)
+
+
+def leg_targets(action, nominal_legs, cfg: LLCEnvConfig):
+    """Leg PD targets of LLC actions, nominal + scale·clip(a) (Sec. III-C.1), of NumPy arrays or
+    torch tensors (``nominal_legs`` of the same kind): one formula for the env and the exported
+    LLC graph (pake/deploy/export.py), which traces it."""
+    return nominal_legs + cfg.action_scale * action.clip(-cfg.action_clip, cfg.action_clip)
 
 
 class _Episodes:
@@ -113,7 +130,7 @@ class LLCEnv(gym.Env):
         self.cmd = Commands.batch(n, self.n_arm)
         self.max_steps = int(round(cfg.episode_s / cfg.world.control_dt))
         self.settle_steps = int(round(cfg.settle_s / cfg.world.control_dt))
-        self.lam = cfg.curriculum.initial
+        self.lambda_c = cfg.curriculum.initial  # curriculum factor λ_c (paper Sec. III-C.2)
         n_actor = sum(k for _, k in self.obs.layout("actor"))
         n_critic = sum(k for _, k in self.obs.layout("critic"))
         self.observation_space = gym.spaces.Dict(
@@ -130,12 +147,12 @@ class LLCEnv(gym.Env):
         self.actions = np.zeros((n, cfg.obs.action_history, self.n_legs))
         self.steps = np.zeros(n, dtype=np.int64)
         self.episodes = _Episodes(n, len(self.reward.names))
-        self.context: StepContext | None = None  # the batch's current step
+        self._context_now: StepContext | None = None  # set by every reset_env and step_batch
 
     # ---- curriculum -----------------------------------------------------------------
     def set_curriculum(self, factor: float) -> None:
         """λ_c, set by the trainer each PPO iteration; takes effect from the next episode's commands."""
-        self.lam = float(factor)
+        self.lambda_c = float(factor)
 
     # ---- one env (gymnasium API, num_envs = 1) ----------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -152,6 +169,13 @@ class LLCEnv(gym.Env):
     def observation(self) -> dict[str, np.ndarray]:
         """Env 0's current observation (e.g. after :meth:`set_reference`)."""
         return {k: v[0] for k, v in self.observation_batch().items()}
+
+    @property
+    def context(self) -> StepContext:
+        """The batch's current step: that of the last :meth:`reset_env` or :meth:`step_batch`."""
+        if self._context_now is None:
+            raise RuntimeError(f"{type(self).__name__}: no step yet; reset the env first")
+        return self._context_now
 
     @property
     def ctx(self) -> StepContext:
@@ -174,8 +198,8 @@ class LLCEnv(gym.Env):
         target (x, y, z, qw, qx, qy, qz in H) — how the HLC drives the LLC (Sec. III-D). The
         newest observation is refreshed so the LLC acts on the new reference."""
         reference = np.asarray(reference, dtype=np.float64)
-        self.cmd.base[j] = reference[..., :3]
-        self.cmd.arm[j] = reference[..., 3:]
+        self.cmd.base[j] = reference[..., :N_TORSO]
+        self.cmd.arm[j] = reference[..., N_TORSO:]
         self.q_target[j, self.n_legs :] = self.cmd.arm[j]
         self.q_nominal[j, self.n_legs :] = self.cmd.arm[j]
         if ee_pose is not None:
@@ -188,11 +212,12 @@ class LLCEnv(gym.Env):
     def reset_env(self, j: int, seed: int | None = None, options: dict | None = None):
         """Start a new episode in env ``j`` (reseeding its generator if ``seed`` is given; options:
         ``commands``, a :class:`Commands`); returns env ``j``'s observation and an info dict."""
-        if seed is not None or self.rngs[j] is None:
-            self.rngs[j] = seeding.np_random(seed)[0]
-        rng = self.rngs[j]
+        rng = env_generator(self.rngs, j, seed)
         given = (options or {}).get("commands")
-        cmd = copy.deepcopy(given) if given else self.sampler.sample(rng, progress(self.cfg.curriculum, self.lam))
+        if given:
+            cmd = copy.deepcopy(given)
+        else:
+            cmd = self.sampler.sample(rng, curriculum_progress(self.cfg.curriculum, self.lambda_c))
         rand = sample_randomization(rng, self.cfg.randomization, len(self.robot.actuated))
         world = self.worlds[j]
         world.set_ground_friction(rand.ground_friction)
@@ -208,8 +233,8 @@ class LLCEnv(gym.Env):
         world.state_into(self.state, j)
         self.feet.reset(self.state.foot_contact[j], j)
         self.actions[j] = 0.0
-        self.context = self._context(self.state.qd)
-        self.obs.reset(self.context, rng, self.noise_scale[j], j)
+        self._context_now = ctx = self._context(self.state.qd)
+        self.obs.reset(ctx, rng, self.noise_scale[j], j)
         self.steps[j] = 0
         self.episodes.reset(j)
         return {k: v[j] for k, v in self.observation_batch().items()}, {}
@@ -219,7 +244,7 @@ class LLCEnv(gym.Env):
         terminated, truncated and one info dict per env (``llc_episode`` when its episode ends;
         envs are not reset here)."""
         a = np.clip(np.asarray(actions, dtype=np.float64), -self.cfg.action_clip, self.cfg.action_clip)
-        self.q_target[:, : self.n_legs] = self.robot.nominal_legs + self.cfg.action_scale * a
+        self.q_target[:, : self.n_legs] = leg_targets(a, self.robot.nominal_legs, self.cfg)
         qd_prev = self.state.qd.copy()
         for j, world in enumerate(self.worlds):
             power = world.step(self.q_target[j], self._arm_gravity_ff(world))
@@ -227,15 +252,15 @@ class LLCEnv(gym.Env):
         self.feet.update(self.state.foot_contact, self.cfg.world.control_dt)
         self.actions[:, 1:] = self.actions[:, :-1]
         self.actions[:, 0] = a
-        self.context = ctx = self._context(qd_prev)
+        self._context_now = ctx = self._context(qd_prev)
         self.obs.update(ctx, a, self.rngs, self.noise_scale)
         reward, terms = self.reward.weighted(ctx)
         self.steps += 1
         terminated = fallen(ctx, self.cfg.terminations)
         truncated = (self.steps >= self.max_steps) & ~terminated
         self._record(reward, terms)
-        infos = [{} for _ in range(self.num_envs)]
-        for j in np.flatnonzero(terminated | truncated):
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        for j in map(int, np.flatnonzero(terminated | truncated)):
             infos[j]["llc_episode"] = self._episode_summary(j, bool(terminated[j]))
         return self.observation_batch(), reward, terminated, truncated, infos
 
@@ -245,7 +270,7 @@ class LLCEnv(gym.Env):
             self.state,
             self.cmd,
             dt=self.cfg.world.control_dt,
-            lam=self.lam,
+            lambda_c=self.lambda_c,
             actions=self.actions,
             qd_prev=qd_prev,
             q_nominal=self.q_nominal,
@@ -299,7 +324,7 @@ class LLCEnv(gym.Env):
             "errors": dict(zip(ERROR_NAMES, errs.tolist())),
             "power": float(ep.power[j]) / n,
             "arm_contact": bool(ep.arm_contact[j]),
-            "curriculum": self.lam,
+            "curriculum": self.lambda_c,
         }
 
     def render(self):

@@ -15,11 +15,16 @@ import torch
 
 from pake import ranges
 from pake.config import added_field
+from pake.errors import PakeError
 from pake.kinematics import PartialChain
 from pake.kinematics.rotations import quat_to_matrix
+from pake.kinematics.self_collision import ArmBodyCollision
 from pake.robot import RobotSpec
+from pake.robot.spec import TORSO_REF_NAMES
 
 Range = tuple[float, float]
+MAX_ARM_DRAWS = 1000  # about 5 % of uniform postures hit the body on the Aliengo + Z1 (docs/robot.md)
+N_TORSO = len(TORSO_REF_NAMES)  # a partial reference is (h, roll, pitch, the spec's arm joints)
 
 
 @dataclass
@@ -37,6 +42,10 @@ class CommandRanges:
     # (the KNF dataset's) instead of near home. The KNF decodes such arm postures for the LLC; one
     # pretrained near home only falls in 3 of 4 system-env episodes at z = 0 (train-hlc docs).
     arm_uniform_prob: float = added_field(0.0)
+    # Uniform arm targets that put an arm link into the body are redrawn, as the KNF dataset's
+    # references are (stages/gen_dataset.py): the KNF never decodes them, and a target the arm
+    # cannot reach without pushing on the trunk teaches the LLC to fall, not to reach.
+    arm_avoid_body: bool = added_field(False)
     standing_prob: float = 0.1  # share of episodes with a zero velocity command
     standing_speed: float = 0.1  # |c_vel| below this counts as standing (reward factor s)
 
@@ -84,6 +93,8 @@ class Commands:
 
     def row(self, j: int) -> Commands:
         """Env ``j``'s commands (views into the batch; ``standing`` a bool)."""
+        if not isinstance(self.standing, np.ndarray):
+            raise TypeError("Commands.row: these are one env's commands, not a batch (see Commands.batch)")
         return Commands(
             vel=self.vel[j], base=self.base[j], arm=self.arm[j], ee_pos=self.ee_pos[j], ee_rot=self.ee_rot[j],
             standing=bool(self.standing[j]),
@@ -99,8 +110,9 @@ class CommandSampler:
     def __init__(self, spec: RobotSpec, ranges: CommandRanges):
         self.spec, self.ranges = spec, ranges
         self.chain = PartialChain.from_spec(spec)
-        self.arm_low = spec.ref_low[3:]
-        self.arm_high = spec.ref_high[3:]
+        self.arm_low = spec.ref_low[N_TORSO:]
+        self.arm_high = spec.ref_high[N_TORSO:]
+        self.body_check = ArmBodyCollision.from_spec(spec) if ranges.arm_avoid_body else None
 
     def sample(self, rng: np.random.Generator, progress: float) -> Commands:
         r = self.ranges
@@ -112,10 +124,21 @@ class CommandSampler:
             self.spec.nominal_arm + rng.normal(0.0, r.arm_std, len(self.arm_low)), self.arm_low, self.arm_high
         )
         if r.arm_uniform_prob > 0.0 and rng.random() < r.arm_uniform_prob:  # no draw at 0: old runs replay
-            arm = rng.uniform(self.arm_low, self.arm_high)
+            arm = self._uniform_arm(rng)
         cmd = Commands(vel=vel, base=base, arm=arm, standing=bool(np.linalg.norm(vel) < r.standing_speed))
         self.set_ee_target(cmd)
         return cmd
+
+    def _uniform_arm(self, rng: np.random.Generator) -> np.ndarray:
+        """Arm targets uniform over the reference's arm ranges; clear of the body with ``arm_avoid_body``."""
+        for _ in range(MAX_ARM_DRAWS):
+            arm = rng.uniform(self.arm_low, self.arm_high)
+            if self.body_check is None or not self.body_check.check(arm[None])[0]:
+                return arm
+        raise PakeError(
+            f"{self.spec.path}: {MAX_ARM_DRAWS} uniform arm postures in a row intersect the body; "
+            "check the spec's arm ranges and [self_collision] lists"
+        )
 
     def set_ee_target(self, cmd: Commands) -> None:
         """EE target = FK of the partial reference, in H."""

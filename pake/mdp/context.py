@@ -58,10 +58,10 @@ class StepContext:
     state: RobotState
     cmd: Commands
     dt: float
-    lam: float  # curriculum factor λ_c
+    lambda_c: float  # curriculum factor λ_c (paper Sec. III-C.2/4)
     actions: np.ndarray  # (3, n_act): a_{t-1}, a_{t-2}, a_{t-3} — newest first
     qd_prev: np.ndarray  # joint velocities one control step earlier
-    q_nominal: np.ndarray  # (18,) nominal legs + the episode's arm nominal
+    q_nominal: np.ndarray  # (n_joints,) nominal legs + the episode's arm nominal
     feet: FeetTimers
     # derived
     r_base_w: np.ndarray
@@ -78,8 +78,8 @@ class StepContext:
     gravity_b: np.ndarray
     ee_pos_h: np.ndarray
     ee_rot_h: np.ndarray
-    foot_pos_h: np.ndarray  # (4, 3), z = height above ground
-    foot_vel_h: np.ndarray  # (4, 3)
+    foot_pos_h: np.ndarray  # (n_feet, 3), z = height above ground
+    foot_vel_h: np.ndarray  # (n_feet, 3)
 
     @property
     def q_accel(self) -> np.ndarray:
@@ -106,7 +106,7 @@ def build_context(
     cmd: Commands,
     *,
     dt: float,
-    lam: float,
+    lambda_c: float,
     actions: np.ndarray,
     qd_prev: np.ndarray,
     q_nominal: np.ndarray,
@@ -128,7 +128,7 @@ def build_context(
         state=state,
         cmd=cmd,
         dt=dt,
-        lam=lam,
+        lambda_c=lambda_c,
         actions=actions,
         qd_prev=qd_prev,
         q_nominal=q_nominal,

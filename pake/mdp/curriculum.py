@@ -37,6 +37,6 @@ def passes_gate(cfg: CurriculumConfig, tracking: float | None, fall_rate: float 
     return tracking >= cfg.gate_tracking and fall_rate <= cfg.gate_fall_rate
 
 
-def progress(cfg: CurriculumConfig, factor: float) -> float:
-    """Command-range progress u ∈ [0, 1] of a curriculum factor."""
-    return (factor - cfg.initial) / (1.0 - cfg.initial) if cfg.initial < 1.0 else 1.0
+def curriculum_progress(cfg: CurriculumConfig, lambda_c: float) -> float:
+    """Command-range progress u ∈ [0, 1] of a curriculum factor λ_c: the ranges widen with λ_c."""
+    return (lambda_c - cfg.initial) / (1.0 - cfg.initial) if cfg.initial < 1.0 else 1.0

@@ -12,13 +12,17 @@ one builder for all of a worker's envs. Each env's noise is drawn from that env'
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import EllipsisType
 
 import numpy as np
 
+from pake.mdp.commands import N_TORSO
 from pake.mdp.context import StepContext
 from pake.mdp.frames import rot6d
+
+EE_FRAME = 9  # an EE pose frame: position and the 6-D rotation representation (frames.rot6d)
 
 
 @dataclass
@@ -49,6 +53,11 @@ class History:
 
     def flat(self) -> np.ndarray:
         return self.buf.reshape(*self.buf.shape[:-2], -1)
+
+    @property
+    def size(self) -> int:
+        """Width of :meth:`flat`: length × dim."""
+        return self.buf.shape[-2] * self.buf.shape[-1]
 
 
 def leg_frame(ctx: StepContext, n_legs: int) -> np.ndarray:
@@ -82,39 +91,108 @@ def _noise(rng: np.random.Generator | list[np.random.Generator], size: int) -> n
     return np.stack([r.normal(0.0, 1.0, size) for r in rng])
 
 
+@dataclass(frozen=True)
+class Block:
+    """One block of the observation vectors: its name, its width, how to read it (``read(noisy)``:
+    the actor's noisy values, or the critic's clean ones, where they differ), what it holds and in
+    how many frames (histories, newest first): the layout a deployment wires up (pake/deploy)."""
+
+    name: str
+    size: int
+    read: Callable[[bool], np.ndarray]
+    what: str
+    frames: int = 1
+    critic_only: bool = False
+
+
 class ObservationBuilder:
     """Keeps the histories of one env (or of a batch of envs) and assembles the actor and critic
-    vectors."""
+    vectors from one ordered list of blocks, :attr:`blocks`: the actor's blocks, then the
+    critic's privileged ones; the critic starts with the actor's blocks, noise-free."""
 
     def __init__(
         self, cfg: ObservationConfig, n_legs: int, n_arm: int, n_actions: int, n_feet: int, batch: tuple[int, ...] = ()
     ):
         self.cfg, self.n_legs = cfg, n_legs
         h = cfg.history
-        dims = {"legs": 2 * n_legs, "arm": 2 * n_arm, "torso": 6}
-        self.noisy = {k: History(h, d, batch) for k, d in dims.items()}
-        self.clean = {k: History(h, d, batch) for k, d in dims.items()}
-        self.actions = History(cfg.action_history, n_actions, batch)
-        self.ee_targets = History(h, 9, batch)
-        self.ee_states = History(h, 9, batch)
-        self.contacts = History(h, n_feet, batch)
-        self.noise_std = {
-            "legs": np.r_[np.full(n_legs, cfg.noise_q), np.full(n_legs, cfg.noise_qd)],
-            "arm": np.r_[np.full(n_arm, cfg.noise_q), np.full(n_arm, cfg.noise_qd)],
-            "torso": np.r_[np.full(3, cfg.noise_ang_vel), np.full(3, cfg.noise_gravity)],
+
+        def joint_std(n: int) -> np.ndarray:  # positions, then velocities
+            return np.r_[np.full(n, cfg.noise_q), np.full(n, cfg.noise_qd)]
+
+        # Proprioception: (frame, noise std per entry) of each noisy block; one noise draw per
+        # env and step covers them all, in this order.
+        self.proprio: dict[str, tuple[Callable[[StepContext], np.ndarray], np.ndarray]] = {
+            "legs": (lambda ctx: leg_frame(ctx, n_legs), joint_std(n_legs)),
+            "arm": (lambda ctx: arm_frame(ctx, n_legs), joint_std(n_arm)),
+            "torso": (torso_frame, np.r_[np.full(3, cfg.noise_ang_vel), np.full(3, cfg.noise_gravity)]),
         }
-        ends = np.cumsum([len(v) for v in self.noise_std.values()])
+        self.noisy = {k: History(h, len(std), batch) for k, (_, std) in self.proprio.items()}
+        self.clean = {k: History(h, len(std), batch) for k, (_, std) in self.proprio.items()}
+        self.actions = History(cfg.action_history, n_actions, batch)
+        self.ee_targets = History(h, EE_FRAME, batch)
+        self.ee_states = History(h, EE_FRAME, batch)
+        self.contacts = History(h, n_feet, batch)
+        ends = np.cumsum([len(std) for _, std in self.proprio.values()])
         self._slices = [slice(a, b) for a, b in zip([0, *ends[:-1]], ends)]
         self._n_noise = int(ends[-1])
         self._ctx: StepContext | None = None
 
+        def proprio(key: str) -> Callable[[bool], np.ndarray]:
+            return lambda noisy: (self.noisy if noisy else self.clean)[key].flat()
+
+        def live(get: Callable[[StepContext], np.ndarray]) -> Callable[[bool], np.ndarray]:
+            """A block of the current step, read when the vector is assembled (the HLC may have
+            changed the commands since the step)."""
+            return lambda _: get(self.ctx)
+
+        # The observation layout (paper Sec. III-C.3), in vector order.
+        a = cfg.action_history
+        self.blocks: tuple[Block, ...] = (
+            Block("legs_history", self.noisy["legs"].size, proprio("legs"),
+                  "leg joint positions minus the nominal leg joints [rad], then leg joint velocities [rad/s]", h),
+            Block("arm_history", self.noisy["arm"].size, proprio("arm"),
+                  "arm joint positions minus the arm joints of the reference in effect [rad], then arm joint "
+                  "velocities [rad/s]", h),
+            Block("torso_history", self.noisy["torso"].size, proprio("torso"),
+                  "base angular velocity in the base frame [rad/s], then the gravity direction in the base frame", h),
+            Block("action_history", self.actions.size, lambda _: self.actions.flat(),
+                  "the LLC's own clipped actions of the previous steps", a),
+            Block("ee_target_history", self.ee_targets.size, lambda _: self.ee_targets.flat(),
+                  "EE target position in H [m], then its orientation as rot6d (first two columns of R, column by "
+                  "column)", h),
+            Block("partial_reference", N_TORSO + n_arm, live(lambda c: c.cmd.reference),
+                  "the partial reference: height [m], roll, pitch [rad], arm joints [rad]"),
+            Block("velocity_command", 3, live(lambda c: c.cmd.vel),
+                  "base velocity command vx, vy [m/s] and yaw rate wz [rad/s], in H"),
+            Block("ee_state_history", self.ee_states.size, lambda _: self.ee_states.flat(),
+                  "EE position in H [m] and rot6d orientation", h, critic_only=True),
+            Block("contact_history", self.contacts.size, lambda _: self.contacts.flat(),
+                  "foot contacts (1: in contact)", h, critic_only=True),
+            Block("base_lin_vel", 3, live(lambda c: c.lin_vel_b), "base linear velocity in the base frame [m/s]",
+                  critic_only=True),
+            Block("height_roll_pitch", 3, live(lambda c: c.torso), "base height [m], roll, pitch [rad] in H",
+                  critic_only=True),
+            Block("feet_air_time", n_feet, live(lambda c: c.feet.air), "each foot's time in the air [s]",
+                  critic_only=True),
+            Block("feet_stance_time", n_feet, live(lambda c: c.feet.stance), "each foot's time on the ground [s]",
+                  critic_only=True),
+        )  # fmt: skip
+
+    @property
+    def ctx(self) -> StepContext:
+        """The step the live blocks read: that of the last :meth:`reset`, :meth:`update` or
+        :meth:`refresh_command`."""
+        if self._ctx is None:
+            raise RuntimeError("ObservationBuilder: no step yet; reset() it before reading an observation")
+        return self._ctx
+
     def _frames(self, ctx: StepContext) -> dict[str, np.ndarray]:
-        return {"legs": leg_frame(ctx, self.n_legs), "arm": arm_frame(ctx, self.n_legs), "torso": torso_frame(ctx)}
+        return {k: frame(ctx) for k, (frame, _) in self.proprio.items()}
 
     def _noisy(self, frames: dict[str, np.ndarray], z: np.ndarray, noise_scale) -> dict[str, np.ndarray]:
         """frame + N(0, 1) · std · scale per block (one draw of all blocks per env)."""
         scale = np.asarray(noise_scale)[..., None]
-        return {k: f + z[..., sl] * self.noise_std[k] * scale for (k, f), sl in zip(frames.items(), self._slices)}
+        return {k: f + z[..., sl] * self.proprio[k][1] * scale for (k, f), sl in zip(frames.items(), self._slices)}
 
     def reset(
         self, ctx: StepContext, rng: np.random.Generator, noise_scale: float, j: int | EllipsisType = ...
@@ -150,53 +228,22 @@ class ObservationBuilder:
         self.ee_targets.buf[..., 0, :] = ee_target_frame(ctx)
         self._ctx = ctx
 
-    def _actor(self, hist: dict[str, History]) -> list[np.ndarray]:
-        ctx = self._ctx
-        return [
-            hist["legs"].flat(),
-            hist["arm"].flat(),
-            hist["torso"].flat(),
-            self.actions.flat(),
-            self.ee_targets.flat(),
-            ctx.cmd.reference,
-            ctx.cmd.vel,
-        ]
+    def _vector(self, critic: bool) -> np.ndarray:
+        parts = [b.read(not critic) for b in self.blocks if critic or not b.critic_only]
+        return np.concatenate(parts, axis=-1).astype(np.float32)
 
     def actor(self) -> np.ndarray:
-        return np.concatenate(self._actor(self.noisy), axis=-1).astype(np.float32)
+        return self._vector(critic=False)
 
     def critic(self) -> np.ndarray:
-        ctx = self._ctx
-        extra = [
-            self.ee_states.flat(),
-            self.contacts.flat(),
-            ctx.lin_vel_b,
-            ctx.torso,
-            ctx.feet.air,
-            ctx.feet.stance,
-        ]
-        return np.concatenate(self._actor(self.clean) + extra, axis=-1).astype(np.float32)
+        return self._vector(critic=True)
+
+    def blocks_of(self, which: str = "actor") -> list[Block]:
+        """The blocks of the ``actor`` or ``critic`` vector, in order."""
+        if which not in ("actor", "critic"):
+            raise ValueError(f"layout({which!r}): expected 'actor' or 'critic'")
+        return [b for b in self.blocks if which == "critic" or not b.critic_only]
 
     def layout(self, which: str = "actor") -> list[tuple[str, int]]:
-        """(name, size) of each block, in order: documents and tests the vector layout."""
-        h, a = self.cfg.history, self.cfg.action_history
-        blocks = [
-            ("legs_history", h * self.noisy["legs"].buf.shape[-1]),
-            ("arm_history", h * self.noisy["arm"].buf.shape[-1]),
-            ("torso_history", h * 6),
-            ("action_history", a * self.actions.buf.shape[-1]),
-            ("ee_target_history", h * 9),
-            ("partial_reference", 9),
-            ("velocity_command", 3),
-        ]
-        if which == "critic":
-            n_feet = self.contacts.buf.shape[-1]
-            blocks += [
-                ("ee_state_history", h * 9),
-                ("contact_history", h * n_feet),
-                ("base_lin_vel", 3),
-                ("height_roll_pitch", 3),
-                ("feet_air_time", n_feet),
-                ("feet_stance_time", n_feet),
-            ]
-        return blocks
+        """(name, size) of each block of the ``actor`` or ``critic`` vector, in order."""
+        return [(b.name, b.size) for b in self.blocks_of(which)]

@@ -1,19 +1,22 @@
 """LLC reward terms (paper Sec. III-C.4, Table "Compact reward terms").
 
-Each term is a plain function of the step context, paired with a scale from
-:class:`RewardConfig` (0 disables it) and a group: task terms sum to r_pos, penalties (given as
-positive magnitudes) to r_neg = −Σ scale·term, and r = r_pos · exp(0.1 · r_neg), so penalties
-can shrink but never dominate the task reward. Every term's weighted value is logged.
+Each term is a plain function of the step context, declared once as a :class:`RewardConfig`
+field (:func:`term`: function, group, weight, parameters; docs/add-a-reward-term.md). Its weight
+is the field's value (0 disables it). Task terms sum to r_pos, penalties (given as positive
+magnitudes) to r_neg = −Σ weight·term, and r = r_pos · exp(0.1 · r_neg), so penalties can shrink
+but never dominate the task reward. Every term's weighted value is logged under its field name.
 """
 
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any, Literal
 
 import numpy as np
 
+from pake.config import ADDED
 from pake.mdp.context import StepContext
 
 NEG_GAIN = 0.1  # r = r_pos · exp(0.1 · r_neg) (Sec. III-C.4)
@@ -60,7 +63,7 @@ def airtime(ctx: StepContext, target: float = 0.25) -> np.ndarray:
 # ---- penalties (r_neg) ---------------------------------------------------------------------
 def foot_slip(ctx: StepContext) -> np.ndarray:
     """λ_c Σ_i ‖(v_f,i)_xy‖² over feet in contact (flat ground: the contact frame is H)."""
-    return ctx.lam * np.vecdot(_sq(ctx.foot_vel_h[..., :2]), ctx.state.foot_contact)
+    return ctx.lambda_c * np.vecdot(_sq(ctx.foot_vel_h[..., :2]), ctx.state.foot_contact)
 
 
 def foot_clearance(ctx: StepContext) -> np.ndarray:
@@ -84,7 +87,7 @@ def nominal_pose(ctx: StepContext) -> np.ndarray:
     dq = ctx.state.q - ctx.q_nominal
     n_leg = dq.shape[-1] - ctx.cmd.arm.shape[-1]  # the arm joints are the last ones
     norms = np.sqrt(_sq(dq[..., :n_leg])) + np.sqrt(_sq(dq[..., n_leg:]))
-    return _s(ctx) * ctx.lam / (b + 1.0) * norms
+    return _s(ctx) * ctx.lambda_c / (b + 1.0) * norms
 
 
 def base_regularization(ctx: StepContext) -> np.ndarray:
@@ -100,12 +103,12 @@ def torque(ctx: StepContext) -> np.ndarray:
 
 def joint_velocity(ctx: StepContext) -> np.ndarray:
     """λ_c ‖q̇‖²."""
-    return ctx.lam * _sq(ctx.state.qd)
+    return ctx.lambda_c * _sq(ctx.state.qd)
 
 
 def joint_acceleration(ctx: StepContext) -> np.ndarray:
     """λ_c ‖q̈‖², q̈ from consecutive control steps."""
-    return ctx.lam * _sq(ctx.q_accel)
+    return ctx.lambda_c * _sq(ctx.q_accel)
 
 
 def action_smoothness(ctx: StepContext) -> np.ndarray:
@@ -113,49 +116,70 @@ def action_smoothness(ctx: StepContext) -> np.ndarray:
     a = ctx.actions
     a1, a2, a3 = a[..., 0, :], a[..., 1, :], a[..., 2, :]
     d2, d1 = a3 + a1 - 2 * a2, a1 - a2
-    return ctx.lam * (0.5 * _sq(d2) + _sq(d1))
+    return ctx.lambda_c * (0.5 * _sq(d2) + _sq(d1))
 
 
-TERMS: dict[str, tuple[Callable[[StepContext], float | np.ndarray], str]] = {
-    "velocity_tracking": (velocity_tracking, "pos"),
-    "ee_pose_tracking": (ee_pose_tracking, "pos"),
-    "airtime": (airtime, "pos"),
-    "foot_slip": (foot_slip, "neg"),
-    "foot_clearance": (foot_clearance, "neg"),
-    "torso_posture": (torso_posture, "neg"),
-    "nominal_pose": (nominal_pose, "neg"),
-    "base_regularization": (base_regularization, "neg"),
-    "torque": (torque, "neg"),
-    "joint_velocity": (joint_velocity, "neg"),
-    "joint_acceleration": (joint_acceleration, "neg"),
-    "action_smoothness": (action_smoothness, "neg"),
-}
+TERM = "pake_reward_term"  # RewardConfig field metadata key: the term a weight field declares
 
 
-# Term parameters taken from RewardConfig fields: term -> {keyword: config field}.
-TERM_PARAMS: dict[str, dict[str, str]] = {
-    "velocity_tracking": {"sigma": "velocity_sigma"},
-    "ee_pose_tracking": {"sigma": "ee_pose_sigma"},
-}
+@dataclass(frozen=True)
+class RewTerm:
+    """What a reward term is besides its weight: the function, its group ("pos": a task term of
+    r_pos; "neg": a penalty of r_neg, given as a positive magnitude) and the keyword parameters
+    it takes from other :class:`RewardConfig` fields (keyword → field name)."""
+
+    func: Callable[..., float | np.ndarray]
+    group: Literal["pos", "neg"]
+    params: Mapping[str, str]
+
+
+def term(
+    func: Callable[..., float | np.ndarray],
+    group: Literal["pos", "neg"],
+    weight: float,
+    params: Mapping[str, str] | None = None,
+    added: bool = False,
+) -> Any:
+    """The one declaration of a reward term: a :class:`RewardConfig` field named after the term,
+    whose value is its weight — so the config, which artifact ids hash and ``--set`` overrides,
+    stays plain floats — and whose metadata ties the function, the group and the parameter fields
+    to it. A term added after artifacts were built is ``added`` with weight 0 (off, the old
+    behaviour): at 0 it stays out of the id, like any :func:`pake.config.added_field`."""
+    if group not in ("pos", "neg"):
+        raise ValueError(f"reward term {func.__name__}: group {group!r}, expected 'pos' or 'neg'")
+    if added and weight != 0.0:
+        raise ValueError(f"reward term {func.__name__}: an added term defaults to weight 0 (the old behaviour)")
+    metadata: dict[str, Any] = {TERM: RewTerm(func, group, dict(params or {}))}
+    if added:
+        metadata[ADDED] = True
+    return field(default=weight, metadata=metadata)
+
+
+def declared_terms(cfg: RewardConfig) -> list[tuple[str, RewTerm]]:
+    """(field name, term) of every reward term declared in ``cfg``'s class, in field order."""
+    return [(f.name, f.metadata[TERM]) for f in fields(cfg) if TERM in f.metadata]
 
 
 @dataclass
 class RewardConfig:
-    """Scale of each term (0 switches it off; penalty scales are magnitudes) and the kernel
-    widths of the two tracking terms."""
+    """One field per reward term, declared with :func:`term` (its value the weight: 0 switches the
+    term off, penalty weights are magnitudes), and the kernel widths of the two tracking terms.
+    Field order is the order terms are summed and logged in."""
 
-    velocity_tracking: float = 1.0
-    ee_pose_tracking: float = 0.5
-    airtime: float = 2.0
-    foot_slip: float = 0.5
-    foot_clearance: float = 10.0
-    torso_posture: float = 150.0  # 50 left the height error at 8 cm (posture cost 3 % of r)
-    nominal_pose: float = 0.5
-    base_regularization: float = 2.0
-    torque: float = 2e-4
-    joint_velocity: float = 2e-3
-    joint_acceleration: float = 5e-7  # 2e-6 was the largest penalty at λ_c = 0.3 already
-    action_smoothness: float = 0.1
+    velocity_tracking: float = term(velocity_tracking, "pos", 1.0, params={"sigma": "velocity_sigma"})
+    ee_pose_tracking: float = term(ee_pose_tracking, "pos", 0.5, params={"sigma": "ee_pose_sigma"})
+    airtime: float = term(airtime, "pos", 2.0)
+    foot_slip: float = term(foot_slip, "neg", 0.5)
+    foot_clearance: float = term(foot_clearance, "neg", 10.0)
+    # 50 left the height error at 8 cm (posture cost 3 % of r)
+    torso_posture: float = term(torso_posture, "neg", 150.0)
+    nominal_pose: float = term(nominal_pose, "neg", 0.5)
+    base_regularization: float = term(base_regularization, "neg", 2.0)
+    torque: float = term(torque, "neg", 2e-4)
+    joint_velocity: float = term(joint_velocity, "neg", 2e-3)
+    # 2e-6 was the largest penalty at λ_c = 0.3 already
+    joint_acceleration: float = term(joint_acceleration, "neg", 5e-7)
+    action_smoothness: float = term(action_smoothness, "neg", 0.1)
     # σ = 0.25 instead of the table's 1 (departure): with σ = 1 standing still scores 87 % of
     # perfect tracking at our starting command ranges, and 3 M steps learned to stand; legged_gym
     # uses 0.25. The paper's 9 B-step budget can afford the flatter kernel, 2 cores cannot.
@@ -169,12 +193,13 @@ class Reward:
 
     def __init__(self, cfg: RewardConfig):
         self.terms = []
-        for name, (fn, group) in TERMS.items():
-            scale = getattr(cfg, name)
-            if scale != 0.0:
-                params = {k: getattr(cfg, f) for k, f in TERM_PARAMS.get(name, {}).items()}
-                sign = 1.0 if group == "pos" else -1.0  # penalties are given as magnitudes
-                self.terms.append((name, functools.partial(fn, **params) if params else fn, group, sign * scale))
+        for name, t in declared_terms(cfg):
+            weight = getattr(cfg, name)
+            if weight != 0.0:
+                params = {k: getattr(cfg, f) for k, f in t.params.items()}
+                sign = 1.0 if t.group == "pos" else -1.0  # penalties are given as magnitudes
+                fn = functools.partial(t.func, **params) if params else t.func
+                self.terms.append((name, fn, t.group, sign * weight))
 
         self.names = [t[0] for t in self.terms]
         self._weights = np.array([t[3] for t in self.terms])

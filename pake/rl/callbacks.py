@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import shutil
 import time
 from collections import deque
@@ -17,6 +16,7 @@ import torch
 from rich.progress import Progress, TaskID
 from stable_baselines3.common.callbacks import BaseCallback
 
+from pake.artifacts.atomic import recover_dir, swap_dir
 from pake.rl.policy_io import save_policy
 
 CHECKPOINT_DIR = "checkpoint"
@@ -25,9 +25,9 @@ CURVE_FILE = "learning_curve.csv"
 
 def save_checkpoint(model, root: Path, wall_s: float, curriculum_level: int | None = None) -> None:
     """Policy + optimiser, normaliser (safetensors + JSON, :mod:`pake.rl.policy_io`), step
-    counter and curriculum level, written as one directory and swapped in with a rename, so the
-    checkpoint on disk is always a consistent set."""
-    ck, tmp, old = root / CHECKPOINT_DIR, root / f"{CHECKPOINT_DIR}.tmp", root / f"{CHECKPOINT_DIR}.old"
+    counter and curriculum level, written as one directory and swapped in
+    (:func:`~pake.artifacts.atomic.swap_dir`), so the checkpoint on disk is always a consistent set."""
+    tmp = root / f"{CHECKPOINT_DIR}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     save_policy(model, model.get_vec_normalize_env(), tmp, training=True)
@@ -35,24 +35,17 @@ def save_checkpoint(model, root: Path, wall_s: float, curriculum_level: int | No
     if curriculum_level is not None:
         state["curriculum_level"] = int(curriculum_level)
     (tmp / "state.json").write_text(json.dumps(state))
-    shutil.rmtree(old, ignore_errors=True)
-    if ck.exists():
-        os.rename(ck, old)
-    os.rename(tmp, ck)
-    shutil.rmtree(old, ignore_errors=True)
+    swap_dir(tmp, root / CHECKPOINT_DIR)
 
 
 def load_checkpoint_state(root: Path) -> dict | None:
-    """The step counter of the last complete checkpoint (an interrupted swap leaves ``.old``)."""
-    for name in (CHECKPOINT_DIR, f"{CHECKPOINT_DIR}.old"):
-        try:
-            state = json.loads((root / name / "state.json").read_text())
-        except (FileNotFoundError, json.JSONDecodeError):
-            continue
-        if name != CHECKPOINT_DIR:
-            os.rename(root / name, root / CHECKPOINT_DIR)
-        return state
-    return None
+    """The step counter of the last complete checkpoint (one that a swap killed midway left
+    aside is put back first)."""
+    recover_dir(root / CHECKPOINT_DIR)
+    try:
+        return json.loads((root / CHECKPOINT_DIR / "state.json").read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
 
 
 def truncate_curve(path: Path, max_steps: int) -> None:
@@ -121,7 +114,7 @@ class TrainingCallback(RolloutThreads):
         wall_s0: float = 0.0,
         window: int = 200,
         episode_key: str = "llc_episode",
-        log: Callable[[str], None] | None = None,
+        log: Callable[..., None] | None = None,  # (message, echo=...): StageRun.log
         curve: str = CURVE_FILE,
         gate: Callable[[dict], bool] | None = None,
         level0: int | None = None,
@@ -131,6 +124,7 @@ class TrainingCallback(RolloutThreads):
         self.root, self.curriculum, self.batch = root, curriculum, batch
         self.checkpoint_every, self.progress, self.task = checkpoint_every, progress, task
         self.wall_s0, self.t0 = wall_s0, time.perf_counter()
+        self.window = window
         self.episodes: deque[dict] = deque(maxlen=window)
         self.episode_key = episode_key
         self.log = log
@@ -197,7 +191,7 @@ class TrainingCallback(RolloutThreads):
         lam = self.curriculum(self.level)  # the factor this rollout was collected with
         # The first rollouts of a run hold only the episodes that ended early (falls): not worth a
         # curve point until the window has about one episode per env.
-        plotted = s and len(self.episodes) >= min(self.training_env.num_envs, self.episodes.maxlen)
+        plotted = s and len(self.episodes) >= min(self.training_env.num_envs, self.window)
         if plotted:
             for k, v in s.items():
                 self.logger.record(f"{'terms' if k.startswith('term_') else 'episode'}/{k}", v)

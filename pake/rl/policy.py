@@ -14,11 +14,18 @@ class SelectKey(BaseFeaturesExtractor):
     """Passes one entry of a dict observation through unchanged."""
 
     def __init__(self, observation_space: spaces.Dict, key: str = "actor"):
-        super().__init__(observation_space, features_dim=int(observation_space[key].shape[0]))
+        super().__init__(observation_space, features_dim=_dim(observation_space[key]))
         self.key = key
 
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
         return observations[self.key]
+
+
+def _dim(space: spaces.Space) -> int:
+    """The size of a flat (Box) observation."""
+    if space.shape is None:
+        raise TypeError(f"{space}: expected a flat observation space")
+    return int(space.shape[0])
 
 
 def mlp(in_dim: int, sizes: tuple[int, ...], activation: type[nn.Module] = nn.ELU) -> nn.Sequential:
@@ -64,4 +71,9 @@ class AsymmetricActorCriticPolicy(ActorCriticPolicy):
 
     def _build_mlp_extractor(self) -> None:
         obs = self.observation_space
-        self.mlp_extractor = AsymmetricMlpExtractor(obs["actor"].shape[0], obs["critic"].shape[0], self._pi, self._vf)
+        assert isinstance(obs, spaces.Dict)
+        # SB3 annotates mlp_extractor as its MlpExtractor, but any module with latent_dim_pi/_vf and
+        # forward_actor/_critic serves (SB3's custom-policy docs build one the same way).
+        self.mlp_extractor = AsymmetricMlpExtractor(  # type: ignore[assignment]
+            _dim(obs["actor"]), _dim(obs["critic"]), self._pi, self._vf
+        )

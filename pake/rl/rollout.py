@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3 import PPO
-from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
@@ -28,9 +29,10 @@ def _normalized_part(
 ):
     """What :meth:`VecNormalize.step_wait` does, for the envs ``idx`` only."""
     if norm.training and norm.norm_obs:
+        assert norm.norm_obs_keys is not None and isinstance(norm.obs_rms, dict)  # dict observations
         for key in norm.norm_obs_keys:
             norm.obs_rms[key].update(obs[key])
-    obs = norm.normalize_obs(obs)
+    normalized = norm.normalize_obs(obs)
     if norm.training:
         norm.returns[idx] = norm.returns[idx] * norm.gamma + rewards
         norm.ret_rms.update(norm.returns[idx])
@@ -39,36 +41,43 @@ def _normalized_part(
         if done and "terminal_observation" in info:
             info["terminal_observation"] = norm.normalize_obs(info["terminal_observation"])
     norm.returns[idx[dones]] = 0.0
-    return obs, rewards
+    return normalized, rewards
 
 
 class OverlappedPPO(PPO):
     """SB3 PPO with double-buffered rollouts when its env is a VecNormalize over a
     :class:`BatchedSubprocVecEnv` with workers and dict observations; otherwise SB3's own loop."""
 
-    def _overlappable(self, env: VecEnv) -> bool:
+    def _overlappable(self, env: VecEnv) -> BatchedSubprocVecEnv | None:
+        """The batched env under ``env`` if its rollouts can be double-buffered, else None."""
         inner = getattr(env, "venv", None)
-        return (
-            isinstance(env, VecNormalize)
-            and isinstance(inner, BatchedSubprocVecEnv)
-            and inner.local is None
+        if not (isinstance(env, VecNormalize) and isinstance(inner, BatchedSubprocVecEnv)):
+            return None
+        ok = (
+            inner.local is None
             and (not env.norm_obs or isinstance(env.obs_rms, dict))
             and all(len(p) for p in inner.part_indices)
             and not self.use_sde
         )
+        return inner if ok else None
 
     def _act(self, obs: dict):
         with th.no_grad():
             actions, values, log_probs = self.policy(obs_as_tensor(obs, self.device))
         actions = actions.cpu().numpy()
-        return actions, values.flatten(), log_probs, np.clip(actions, self.action_space.low, self.action_space.high)
+        space = self.action_space
+        assert isinstance(space, spaces.Box)
+        return actions, values.flatten(), log_probs, np.clip(actions, space.low, space.high)
 
     def collect_rollouts(
         self, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int
     ) -> bool:
-        if not self._overlappable(env):
+        inner = self._overlappable(env)
+        if inner is None or not isinstance(env, VecNormalize):
             return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
-        inner: BatchedSubprocVecEnv = env.venv
+        # Dict observations (a BatchedSubprocVecEnv's), hence SB3's dict buffer and a Box action space.
+        assert isinstance(self._last_obs, dict) and isinstance(rollout_buffer, DictRolloutBuffer)
+        assert isinstance(self.action_space, spaces.Box)
         parts = inner.part_indices
         n = env.num_envs
         self.policy.set_training_mode(False)

@@ -14,7 +14,6 @@ once per env; the system env batches its KNF decodes and frozen-policy inference
 from __future__ import annotations
 
 import multiprocessing as mp
-import sys
 import time
 import traceback
 from collections.abc import Callable, Sequence
@@ -23,6 +22,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
+
+from pake.workers import context
 
 EnvFn = Callable[[int], gym.Env]
 # indices -> one env holding len(indices) envs, with ``num_envs``, ``reset_env(j, seed, options)``
@@ -49,6 +50,13 @@ def _views(blocks: dict) -> dict:
 def part0_size(n: int) -> int:
     """Envs of a worker's group in part 0 of two-part stepping (the first half, rounded up)."""
     return (n + 1) // 2
+
+
+def _shape(space: gym.Space) -> tuple[int, ...]:
+    """A space's shape (every space these envs have is a Box)."""
+    if space.shape is None:
+        raise TypeError(f"{space}: expected a space with a shape")
+    return space.shape
 
 
 class _EnvList:
@@ -90,6 +98,7 @@ class _Group:
         half = part0_size(len(indices)) if two_part else len(indices)
         slices = [indices[:half], indices[half:]] if two_part else [indices]
         self.part_indices = [list(ix) for ix in slices]  # a group of one env has an empty part 1
+        self.parts: list[gym.Env | _EnvList | None]  # a batch env, or single envs behind its interface
         if batch_fn is not None:
             self.parts = [batch_fn(ix) if ix else None for ix in self.part_indices]
         else:
@@ -187,8 +196,9 @@ class _Group:
                 setattr(obj, name, value)
             return None
         if cmd == "close":
-            for part in filter(None, self.parts):
-                for e in part.envs if isinstance(part, _EnvList) else [part]:
+            for part in (q for q in self.parts if q is not None):
+                envs: list[gym.Env] = part.envs if isinstance(part, _EnvList) else [part]
+                for e in envs:
                     e.close()
             return None
         raise ValueError(f"unknown vec env command {cmd!r}")
@@ -236,11 +246,13 @@ class BatchedSubprocVecEnv(VecEnv):
         probe = env_fn(-1)  # spaces only
         obs_space, act_space = probe.observation_space, probe.action_space
         probe.close()
+        if not isinstance(obs_space, gym.spaces.Dict):
+            raise TypeError(f"expected a Dict observation space, got {obs_space}")
         self.num_envs = n_envs
         self.keys = list(obs_space.spaces)
         self.blocks = {
-            "obs": {k: _shared((n_envs, *obs_space[k].shape), np.float32) for k in self.keys},
-            "actions": _shared((n_envs, *act_space.shape), np.float32),
+            "obs": {k: _shared((n_envs, *_shape(obs_space[k])), np.float32) for k in self.keys},
+            "actions": _shared((n_envs, *_shape(act_space)), np.float32),
             "rewards": _shared((n_envs,), np.float32),
             "dones": _shared((n_envs,), np.bool_),
         }
@@ -252,7 +264,7 @@ class BatchedSubprocVecEnv(VecEnv):
         if n_workers == 0:
             self.local = _Group(env_fn, groups[0], self.blocks, batch_fn, two_part)
         else:
-            ctx = mp.get_context("fork" if sys.platform == "linux" else "spawn")
+            ctx = context()
             for g in groups:
                 remote, work_remote = ctx.Pipe()
                 proc = ctx.Process(

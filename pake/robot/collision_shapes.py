@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pake.errors import PakeError
-from pake.robot.urdf import _floats, parse_urdf_xml
+from pake.robot.urdf import _floats, _vec3, parse_urdf_xml
 
 PRIMITIVES = ("box", "cylinder", "sphere")
 Vec3 = tuple[float, float, float]
@@ -56,8 +56,8 @@ def _shape(link: str, collision: ET.Element, path: Path) -> CollisionShape:
     if geom.tag in PRIMITIVES and not all(math.isfinite(d) and d > 0 for d in dims):
         raise PakeError(f"{path}: {geom.tag} of {where} needs positive finite dimensions, got {dims}")
     origin = collision.find("origin")
-    xyz = _floats(origin.get("xyz") if origin is not None else None, (0.0, 0.0, 0.0), f"origin of {where}", path)
-    rpy = _floats(origin.get("rpy") if origin is not None else None, (0.0, 0.0, 0.0), f"rpy of {where}", path)
+    xyz = _vec3(origin.get("xyz") if origin is not None else None, (0.0, 0.0, 0.0), f"origin of {where}", path)
+    rpy = _vec3(origin.get("rpy") if origin is not None else None, (0.0, 0.0, 0.0), f"rpy of {where}", path)
     return CollisionShape(link, geom.tag, dims, xyz, rpy)
 
 

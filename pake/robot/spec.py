@@ -134,9 +134,8 @@ def kinematic_hash(
     return hashlib.sha256(json.dumps(record, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def load_spec(path: str | Path = DEFAULT_SPEC) -> RobotSpec:
-    """Load and validate a robot spec against its URDF; errors name the file and the key."""
-    path = resolve_path(path)
+def _read_spec(path: Path) -> tuple[bytes, dict]:
+    """The spec file's bytes (what its hash is of) and its TOML table, of this schema."""
     try:
         raw_bytes = path.read_bytes()
     except FileNotFoundError as exc:
@@ -147,26 +146,26 @@ def load_spec(path: str | Path = DEFAULT_SPEC) -> RobotSpec:
         raise PakeError(f"{path}: robot spec is not valid TOML ({exc})") from exc
     if raw.get("schema") != SPEC_SCHEMA:
         raise PakeError(f"{path}: spec schema {raw.get('schema')!r}, expected {SPEC_SCHEMA}")
+    return raw_bytes, raw
 
-    urdf_path = path.parent / _get(raw, "urdf", "", path)
-    urdf = load_urdf(urdf_path)
-    joints, nominal, pd, pref = (_get(raw, k, "", path) for k in ("joints", "nominal", "pd", "partial_reference"))
-    legs = tuple(_get(joints, "legs", "joints.", path))
-    arm = tuple(_get(joints, "arm", "joints.", path))
-    feet = tuple(joints.get("feet", ()))
-    fall_contact = tuple(joints.get("fall_contact", ()))
-    collide = raw.get("self_collision", {})
-    collide_arm, collide_body = tuple(collide.get("arm", ())), tuple(collide.get("body", ()))
-    for name in legs + arm:
+
+def _check_names(path: Path, urdf: Urdf, joints: tuple[str, ...], links: tuple[str, ...]) -> None:
+    """Every joint the spec names is a movable joint of the URDF, every link a link of it."""
+    for name in joints:
         if name not in urdf.joints:
-            raise PakeError(f"{path}: spec names joint {name!r}, which {urdf_path.name} lacks")
+            raise PakeError(f"{path}: spec names joint {name!r}, which {urdf.path.name} lacks")
         if not urdf.joints[name].movable:
-            raise PakeError(f"{path}: spec joint {name!r} is {urdf.joints[name].type} in {urdf_path.name}")
-    for link in feet + fall_contact + collide_arm + collide_body + (raw.get("base_link", ""), raw.get("ee_link", "")):
+            raise PakeError(f"{path}: spec joint {name!r} is {urdf.joints[name].type} in {urdf.path.name}")
+    for link in links:
         if link not in urdf.link_masses:
-            raise PakeError(f"{path}: spec names link {link!r}, which {urdf_path.name} lacks")
+            raise PakeError(f"{path}: spec names link {link!r}, which {urdf.path.name} lacks")
 
-    base_link, ee_link = raw["base_link"], raw["ee_link"]
+
+def _partial_reference(
+    path: Path, urdf: Urdf, pref: dict, base_link: str, ee_link: str
+) -> tuple[tuple[str, ...], list[float], list[float], tuple[str, ...]]:
+    """The partial reference's names, ranges (low, high) and units (paper Sec. III-B.1): the torso
+    DoFs, then exactly the movable joints between the base and the EE."""
     chain_joints = {j.name for j in urdf.path_between(base_link, ee_link) if j.movable}
     names = tuple(_get(pref, "names", "partial_reference.", path))
     if names[: len(TORSO_REF_NAMES)] != TORSO_REF_NAMES:
@@ -190,6 +189,28 @@ def load_spec(path: str | Path = DEFAULT_SPEC) -> RobotSpec:
         low.append(lo)
         high.append(hi)
     units = tuple(pref.get("units", ["m", "rad", "rad"] + ["rad"] * len(ref_arm)))
+    return names, low, high, units
+
+
+def load_spec(path: str | Path = DEFAULT_SPEC) -> RobotSpec:
+    """Load and validate a robot spec against its URDF; errors name the file and the key."""
+    path = resolve_path(path)
+    raw_bytes, raw = _read_spec(path)
+
+    urdf_path = path.parent / _get(raw, "urdf", "", path)
+    urdf = load_urdf(urdf_path)
+    joints, nominal, pd, pref = (_get(raw, k, "", path) for k in ("joints", "nominal", "pd", "partial_reference"))
+    legs = tuple(_get(joints, "legs", "joints.", path))
+    arm = tuple(_get(joints, "arm", "joints.", path))
+    feet = tuple(joints.get("feet", ()))
+    fall_contact = tuple(joints.get("fall_contact", ()))
+    collide = raw.get("self_collision", {})
+    collide_arm, collide_body = tuple(collide.get("arm", ())), tuple(collide.get("body", ()))
+    links = feet + fall_contact + collide_arm + collide_body + (raw.get("base_link", ""), raw.get("ee_link", ""))
+    _check_names(path, urdf, legs + arm, links)
+
+    base_link, ee_link = raw["base_link"], raw["ee_link"]
+    names, low, high, units = _partial_reference(path, urdf, pref, base_link, ee_link)
 
     digest = hashlib.sha256(raw_bytes + b"\0" + urdf_path.read_bytes()).hexdigest()
     nl, na = len(legs), len(arm)

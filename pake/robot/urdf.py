@@ -77,6 +77,12 @@ def _floats(text: str | None, default: tuple[float, ...], what: str, path: Path)
     return values
 
 
+def _vec3(text: str | None, default: tuple[float, float, float], what: str, path: Path) -> tuple[float, float, float]:
+    """:func:`_floats` of three numbers, typed as such."""
+    x, y, z = _floats(text, default, what, path)
+    return x, y, z
+
+
 def parse_urdf_xml(path: Path) -> ET.Element:
     """The URDF's root element; a missing or malformed file is one error naming it."""
     try:
@@ -121,7 +127,7 @@ def load_urdf(path: str | Path) -> Urdf:
         if jtype == "continuous":
             kw.pop("lower", None)
             kw.pop("upper", None)
-        ax = _floats(axis.get("xyz") if axis is not None else None, (1.0, 0.0, 0.0), f"axis of {name}", path)
+        ax = _vec3(axis.get("xyz") if axis is not None else None, (1.0, 0.0, 0.0), f"axis of {name}", path)
         norm = float(np.linalg.norm(ax))
         if jtype != "fixed" and norm < 1e-9:
             raise PakeError(f"{path}: joint {name!r} has a zero axis")
@@ -130,12 +136,12 @@ def load_urdf(path: str | Path) -> Urdf:
             type=jtype,
             parent=parent.get("link", ""),
             child=child.get("link", ""),
-            xyz=_floats(origin.get("xyz") if origin is not None else None, (0.0, 0.0, 0.0), f"origin of {name}", path),
-            rpy=_floats(origin.get("rpy") if origin is not None else None, (0.0, 0.0, 0.0), f"rpy of {name}", path),
-            axis=tuple(a / norm for a in ax) if norm > 0 else ax,
+            xyz=_vec3(origin.get("xyz") if origin is not None else None, (0.0, 0.0, 0.0), f"origin of {name}", path),
+            rpy=_vec3(origin.get("rpy") if origin is not None else None, (0.0, 0.0, 0.0), f"rpy of {name}", path),
+            axis=(ax[0] / norm, ax[1] / norm, ax[2] / norm) if norm > 0 else ax,
             **kw,
         )
-        for link in (parent.get("link", ""), child.get("link", "")):
-            if link not in masses:
-                raise PakeError(f"{path}: joint {name!r} refers to undefined link {link!r}")
+        for end in (parent.get("link", ""), child.get("link", "")):
+            if end not in masses:
+                raise PakeError(f"{path}: joint {name!r} refers to undefined link {end!r}")
     return Urdf(path=path, name=root.get("name", ""), joints=joints, link_masses=masses, collision_xml=collision_xml)

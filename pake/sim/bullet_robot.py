@@ -1,6 +1,6 @@
 """Load the robot into a PyBullet client, ready for explicit torque control.
 
-Loading choices (robot.md §2):
+Loading choices (docs/robot.md#what-the-simulator-does-with-it):
 - ``URDF_USE_INERTIA_FROM_FILE`` (else PyBullet recomputes inertia from the collision shapes)
   and ``URDF_USE_IMPLICIT_CYLINDER`` (true cylinders, not convex hulls); fixed links are NOT
   merged, so the toes, ``gripperStator`` and the EE link ``gripperMover`` keep their own ids.

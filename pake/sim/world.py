@@ -213,7 +213,8 @@ class SimWorld:
             elif link in self.foot_ids:
                 contact[self.foot_ids.index(link)] = True
         ee = links[-1]
-        out.arm_contact[j] = bool(p.getContactPoints(bodyA=body, bodyB=body, physicsClientId=cid))
+        # ``out`` is a batch, so its scalar-per-robot fields are arrays (np.asarray: the same object).
+        np.asarray(out.arm_contact)[j] = bool(p.getContactPoints(bodyA=body, bodyB=body, physicsClientId=cid))
         out.base_pos[j] = base_pos
         out.base_quat[j] = base_quat
         out.base_rot[j].flat = p.getMatrixFromQuaternion(base_quat)
@@ -222,7 +223,7 @@ class SimWorld:
         out.q[j] = [s[0] for s in states]
         out.qd[j] = [s[1] for s in states]
         out.tau[j] = self._tau
-        out.power[j] = power
+        np.asarray(out.power)[j] = power
         out.foot_pos[j] = [f[4] for f in links[:-1]]
         out.foot_vel[j] = [f[6] for f in links[:-1]]
         out.ee_pos[j] = ee[4]
@@ -230,7 +231,7 @@ class SimWorld:
         out.ee_rot[j].flat = p.getMatrixFromQuaternion(ee[5])
         out.ee_lin_vel[j] = ee[6]
         out.ee_ang_vel[j] = ee[7]
-        out.fall_contact[j] = fall
+        np.asarray(out.fall_contact)[j] = fall
 
     def close(self) -> None:
         if p.isConnected(self.cid):

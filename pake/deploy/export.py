@@ -1,0 +1,440 @@
+"""``pake export``: the deployed stack (HLC actor, KNF decoder, LLC actor) as ONNX graphs, and
+``deploy.json``, which says how the robot wires them.
+
+Three graphs, not one combined graph, because they run at different rates and the robot holds
+the state between them. The HLC picks a latent every ``decimation`` LLC steps (50 Hz). The KNF
+decodes that latent at the LLC's 100 Hz against the moving EE target. The decoded reference is
+then written into the LLC's observation, and its arm joints become the arm's PD targets, before
+the LLC acts (:class:`pake.hlc.env.SystemEnv`). A combined graph would have to rerun the HLC at
+100 Hz or take its latent as an input anyway, and the observation histories stay on the robot
+either way. With one graph per network, each graph matches one object of the torch path that
+``pake evaluate`` runs (:class:`~pake.rl.frozen.FrozenPolicy` and
+:meth:`~pake.knf.decode.Knf.decode`), and tests/test_export.py compares each pair.
+
+The policy graphs take the raw observation: the saved normaliser is inside them, computed in
+float64 exactly as :class:`~pake.rl.policy_io.ObsNormalizer` computes it, followed by the clip
+to the action space that SB3's ``predict`` applies. The graphs are written with the
+TorchScript-based exporter (``dynamo=False``): fixed MLPs and coupling flows, which it traces
+completely. An ONNX file holds operators and weights, so loading one runs no Python code.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from pake.artifacts import Artifact, ArtifactStore
+from pake.artifacts.atomic import write_atomic
+from pake.config import from_dict
+from pake.errors import PakeError
+from pake.hlc.env import HLCEnvConfig, latent_from_action
+from pake.knf.decode import MODEL_FILE, Knf
+from pake.knf.normalize import POSE_DIM
+from pake.llc.env import leg_targets
+from pake.mdp.observations import Block, ObservationBuilder
+from pake.output_paths import check_writable_dir
+from pake.rl.frozen import FrozenPolicy
+from pake.rl.policy_io import POLICY_FILES, ObsNormalizer
+from pake.robot import DEFAULT_SPEC, RobotSpec, load_spec
+
+FORMAT = 1
+DEPLOY_JSON = "deploy.json"
+OPSET = 17  # every operator used here exists there; ONNX Runtime releases since 1.12 run it
+OBS_KEY = "actor"  # what both actors see (pake/rl/policy.py)
+HLC_DIR, LLC_DIR = "hlc", "llc"  # the policies inside an hlc artifact (stages/train_hlc.py)
+GRAPHS = ("hlc", "knf_decoder", "llc")  # one ONNX file each, <name>.onnx
+
+
+# ---- the graphs -------------------------------------------------------------------------------
+class PolicyGraph(nn.Module):
+    """A frozen policy on the raw actor observation: the saved normalisation, the actor MLP, the
+    clip to the action space (the deterministic action ``FrozenPolicy`` returns), and ``head``,
+    which maps that action to what it drives (the latent, the leg PD targets)."""
+
+    mean: torch.Tensor  # buffers (float64: the normaliser's own precision)
+    std: torch.Tensor
+    low: torch.Tensor
+    high: torch.Tensor
+
+    def __init__(self, frozen: FrozenPolicy, head: Callable[[torch.Tensor], torch.Tensor]):
+        super().__init__()
+        norm: ObsNormalizer = frozen.normalizer
+        mean = torch.as_tensor(np.asarray(norm.mean[OBS_KEY], dtype=np.float64))
+        std = torch.sqrt(torch.as_tensor(np.asarray(norm.var[OBS_KEY], dtype=np.float64)) + norm.epsilon)
+        self.register_buffer("mean", mean)
+        self.register_buffer("std", std)
+        self.clip_obs = float(norm.clip_obs)
+        policy = frozen.policy
+        self.trunk, self.action_net = policy.mlp_extractor.policy_net, policy.action_net
+        self.register_buffer("low", torch.as_tensor(policy.action_space.low))
+        self.register_buffer("high", torch.as_tensor(policy.action_space.high))
+        self.head = head
+
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        z = ((observation.double() - self.mean) / self.std).clamp(-self.clip_obs, self.clip_obs).float()
+        action = torch.maximum(torch.minimum(self.action_net(self.trunk(z)), self.high), self.low)
+        return action, self.head(action)
+
+
+class KnfDecoderGraph(nn.Module):
+    """The KNF decode of latents and EE targets into clamped partial references (:meth:`Knf.decode_rows`)."""
+
+    def __init__(self, knf: Knf):
+        super().__init__()
+        self.knf, self.flow = knf, knf.flow  # the flow registered, so that its weights are the graph's
+
+    def forward(self, latent: torch.Tensor, ee_target: torch.Tensor) -> torch.Tensor:
+        return self.knf.decode_rows(latent, ee_target)
+
+
+@dataclass(frozen=True)
+class Graph:
+    """One exported network: its module, its named inputs and outputs (name → size of a row)."""
+
+    module: nn.Module
+    inputs: dict[str, int]
+    outputs: dict[str, int]
+    what: str
+
+
+# ---- the stack --------------------------------------------------------------------------------
+@dataclass
+class Stack:
+    """What runs on the robot, as the torch path has it: both policies, the KNF, the env settings
+    that join them, and a record of the artifacts they came from."""
+
+    spec: RobotSpec
+    env: HLCEnvConfig
+    hlc: FrozenPolicy
+    llc: FrozenPolicy
+    knf: Knf
+    sources: dict = field(default_factory=dict)
+
+    def blocks(self) -> list[Block]:
+        """The actor observation's blocks, in order (pake/mdp/observations.py)."""
+        s = self.spec
+        builder = ObservationBuilder(self.env.llc.obs, len(s.legs), len(s.arm), len(s.legs), len(s.feet))
+        return builder.blocks_of("actor")
+
+    def layout(self) -> list[tuple[str, int]]:
+        """(name, size) of the actor observation's blocks, in order."""
+        return [(b.name, b.size) for b in self.blocks()]
+
+    def obs_size(self) -> int:
+        return sum(n for _, n in self.layout())
+
+    def block(self, name: str) -> slice:
+        """Where block ``name`` sits in the actor observation."""
+        start = 0
+        for block, size in self.layout():
+            if block == name:
+                return slice(start, start + size)
+            start += size
+        raise KeyError(name)
+
+    def graphs(self) -> dict[str, Graph]:
+        nominal = torch.as_tensor(self.spec.nominal_legs, dtype=torch.float32)
+        n_obs, n_z, n_legs = self.obs_size(), self.knf.latent_dim, len(self.spec.legs)
+        return {
+            "hlc": Graph(
+                PolicyGraph(self.hlc, functools.partial(latent_from_action, cfg=self.env)),
+                {"observation": n_obs},
+                {"action": n_z, "latent": n_z},
+                "HLC actor: latent = latent_scale · tanh(clip(action)) (paper Eq. 1)",
+            ),
+            "knf_decoder": Graph(
+                KnfDecoderGraph(self.knf),
+                {"latent": n_z, "ee_target": POSE_DIM},
+                {"reference": self.spec.ref_dim},
+                "KNF decode of (latent, EE target in H) into the partial reference, clamped to its limits",
+            ),
+            "llc": Graph(
+                PolicyGraph(self.llc, functools.partial(leg_targets, nominal_legs=nominal, cfg=self.env.llc)),
+                {"observation": n_obs},
+                {"action": n_legs, "leg_targets": n_legs},
+                "LLC actor: leg PD targets = offset + scale · clip(action)",
+            ),
+        }
+
+
+def load_stack(ref: str, artifacts_dir: str | Path) -> Stack:
+    """The stack of an hlc artifact (id, ``kind/id`` or path; also one shipped in pretrained/):
+    its HLC and fine-tuned LLC, and the KNF it was trained with (found by the id and content
+    hash its manifest records), each checked in full before it is read."""
+    from stages.common import find_artifact
+
+    store = ArtifactStore(artifacts_dir)
+    hlc = find_artifact(store, ref, "hlc")
+    spec = load_spec(hlc.config.get("robot", DEFAULT_SPEC))
+    if hlc.manifest["robot"].get("hash") != spec.hash:
+        raise PakeError(
+            f"--hlc {ref}: built for another version of the robot spec {spec.path.name} "
+            f"(spec hash {str(hlc.manifest['robot'].get('hash'))[:12]}, now {spec.hash[:12]})"
+        )
+    knf_art = _knf_of(store, hlc, spec)
+    env = from_dict(HLCEnvConfig, hlc.config["env"], source=f"hlc {hlc.path} config:")
+    where = f"knf {knf_art.id}"
+    knf = Knf.from_state(Knf.read_state(knf_art.path / MODEL_FILE, where), spec, where)
+    files = [f"{d}/{f}" for d in (HLC_DIR, LLC_DIR) for f in POLICY_FILES]
+    sources = {
+        "hlc": _record(hlc, files),
+        "knf": _record(knf_art, [MODEL_FILE]),
+        "llc_pretrained": hlc.manifest["inputs"].get("llc"),  # what the fine-tuned LLC started from
+    }
+    return Stack(spec, env, FrozenPolicy.load(hlc.path / HLC_DIR), FrozenPolicy.load(hlc.path / LLC_DIR), knf, sources)
+
+
+def _knf_of(store: ArtifactStore, hlc: Artifact, spec: RobotSpec) -> Artifact:
+    """The KNF ``hlc`` was trained with, by the id and content hash its manifest records: in the
+    store, as ``pake evaluate`` finds it, or else shipped in pretrained/ with that content."""
+    from stages.common import find_artifact
+
+    try:
+        return store.load_input(hlc, "knf", "knf", robot_hash=spec.kinematic_hash)
+    except PakeError as exc:
+        rec = hlc.manifest["inputs"].get("knf")
+        if rec is None:
+            raise
+        try:
+            shipped = find_artifact(store, rec["id"], "knf", robot_hash=spec.kinematic_hash)
+        except PakeError:
+            raise exc from None
+        if shipped.content_hash != rec["content_hash"]:
+            raise exc from None
+        return shipped
+
+
+def _record(art: Artifact, files: list[str]) -> dict:
+    recorded = art.manifest["files"]
+    return {
+        "kind": art.kind,
+        "id": art.id,
+        "content_hash": art.content_hash,
+        "files": {f: recorded[f]["sha256"] for f in files if f in recorded},
+    }
+
+
+# ---- export -----------------------------------------------------------------------------------
+def export(stack: Stack, out: Path, check_rows: int = 256) -> dict:
+    """Write one ONNX graph per network into ``out``, run each in ONNX Runtime against the torch
+    path on ``check_rows`` random inputs (:func:`verify`), and write ``deploy.json`` last (its
+    presence means a complete export); returns the description written."""
+    out = Path(out)
+    import onnx
+
+    check_writable_dir(out, "--out")
+    out.mkdir(parents=True, exist_ok=True)
+    graphs = stack.graphs()
+    hashes = {}
+    for name, g in graphs.items():
+        path = out / f"{name}.onnx"
+        examples = tuple(torch.zeros((1, n)) for n in g.inputs.values())
+        g.module.eval()
+        with torch.no_grad(), warnings.catch_warnings():
+            # The normalisers' and limits' tensors become constants of the graph, as intended.
+            warnings.simplefilter("ignore", torch.jit.TracerWarning)
+            # The TorchScript-based exporter is chosen on purpose (see the module docstring).
+            warnings.simplefilter("ignore", DeprecationWarning)
+            torch.onnx.export(
+                g.module,
+                examples,
+                str(path),
+                input_names=list(g.inputs),
+                output_names=list(g.outputs),
+                dynamic_axes={n: {0: "batch"} for n in [*g.inputs, *g.outputs]},
+                opset_version=OPSET,
+                do_constant_folding=True,
+                dynamo=False,
+            )
+        onnx.checker.check_model(str(path), full_check=True)  # well-formed, and its shapes infer
+        hashes[name] = hashlib.sha256(path.read_bytes()).hexdigest()
+    check = {"rows": check_rows, "max_abs_diff": verify(stack, out, check_rows)}
+    description = describe(stack, graphs, hashes, check)
+    write_atomic(out / DEPLOY_JSON, json.dumps(description, indent=1) + "\n")
+    return description
+
+
+def random_inputs(stack: Stack, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Actor observations around the HLC's normaliser mean (one row in 50 twenty times as far, past
+    the normaliser's clip), zero critic observations (the torch path normalises them too, the
+    actors never read them) and reachable EE targets (FK of uniform references), float32."""
+    norm = stack.hlc.normalizer
+    mean, std = norm.mean[OBS_KEY], np.sqrt(norm.var[OBS_KEY])
+    far = np.where(rng.uniform(size=(n, 1)) < 0.02, 20.0, 1.0)
+    obs = mean + std * far * rng.normal(0.0, 1.0, (n, mean.size))
+    low, high = stack.spec.ref_low, stack.spec.ref_high
+    with torch.no_grad():
+        poses = stack.knf.chain.pose(torch.as_tensor(low + (high - low) * rng.uniform(size=(n, low.size))))
+    return {
+        "observation": obs.astype(np.float32),
+        "critic": np.zeros((n, norm.mean["critic"].size), np.float32),
+        "ee_target": poses.float().numpy(),
+    }
+
+
+def torch_path(stack: Stack, obs: np.ndarray, critic: np.ndarray, ee_target: np.ndarray) -> dict[str, np.ndarray]:
+    """Every graph output as the objects ``pake evaluate`` runs compute it (FrozenPolicy, the
+    system env's latent, Knf.decode, the LLC env's leg targets), on the same observation for both
+    policies: ``<graph>.<output>`` → (N, size)."""
+    hlc_action = stack.hlc({"actor": obs, "critic": critic})
+    latent = latent_from_action(hlc_action, stack.env)
+    with torch.no_grad():
+        ref = stack.knf.decode(torch.as_tensor(latent, dtype=torch.float32), torch.as_tensor(ee_target)).numpy()
+    llc_action = stack.llc({"actor": obs, "critic": critic})
+    return {
+        "hlc.action": hlc_action,
+        "hlc.latent": latent,
+        "knf_decoder.reference": ref,
+        "llc.action": llc_action,
+        "llc.leg_targets": leg_targets(llc_action.astype(np.float64), stack.spec.nominal_legs, stack.env.llc),
+    }
+
+
+def onnx_path(sessions: dict, obs: np.ndarray, ee_target: np.ndarray, latent: np.ndarray) -> dict[str, np.ndarray]:
+    """Every graph output from ONNX Runtime ``sessions`` (graph name → session); the KNF decoder
+    decodes ``latent`` (the torch path's), so that each graph is compared on its own."""
+    out = {}
+    for name, feeds in (
+        ("hlc", {"observation": obs}),
+        ("knf_decoder", {"latent": latent.astype(np.float32), "ee_target": ee_target}),
+        ("llc", {"observation": obs}),
+    ):
+        names = [o.name for o in sessions[name].get_outputs()]
+        out.update({f"{name}.{k}": v for k, v in zip(names, sessions[name].run(names, feeds))})
+    return out
+
+
+def verify(stack: Stack, graph_dir: Path, rows: int, seed: int = 0) -> dict[str, float]:
+    """Max |ONNX Runtime − torch path| of every graph output over ``rows`` random inputs."""
+    x = random_inputs(stack, rows, np.random.default_rng(seed))
+    want = torch_path(stack, x["observation"], x["critic"], x["ee_target"])
+    sessions = {name: session(Path(graph_dir) / f"{name}.onnx") for name in GRAPHS}
+    got = onnx_path(sessions, x["observation"], x["ee_target"], want["hlc.latent"])
+    return {k: float(np.max(np.abs(got[k] - want[k]))) for k in want}
+
+
+def describe(stack: Stack, graphs: dict[str, Graph], hashes: dict[str, str], check: dict) -> dict:
+    """``deploy.json``: the graphs, the observation layout, rates, action maps, joints, provenance."""
+    spec, env = stack.spec, stack.env
+    dt = env.llc.world.control_dt
+    return {
+        "format": FORMAT,
+        "robot": {
+            "name": spec.name,
+            "spec": spec.path.name,
+            "urdf": spec.urdf_path.name,
+            "hash": spec.hash,
+            "kinematic_hash": spec.kinematic_hash,
+        },
+        "artifacts": stack.sources,
+        "onnx": {"opset": OPSET, "dtype": "float32", "batch": "first dimension of every input and output, any size"},
+        "graphs": {
+            name: {
+                "file": f"{name}.onnx",
+                "sha256": hashes[name],
+                "what": g.what,
+                "inputs": {k: ["batch", n] for k, n in g.inputs.items()},
+                "outputs": {k: ["batch", n] for k, n in g.outputs.items()},
+            }
+            for name, g in graphs.items()
+        },
+        "check": {**check, "against": "the torch path of pake evaluate (FrozenPolicy, Knf.decode)"},
+        "rates": {
+            "llc_hz": round(1.0 / dt, 6),
+            "knf_decoder_hz": round(1.0 / dt, 6),
+            "hlc_hz": round(1.0 / (dt * env.decimation), 6),
+            "hlc_decimation": env.decimation,
+            "control_dt_s": dt,
+            "physics_dt_s": env.llc.world.physics_dt,
+            "pd_substeps": env.llc.world.substeps,
+        },
+        "observation": _observation(stack),
+        "joints": {"legs": list(spec.legs), "arm": list(spec.arm), "actuated": list(spec.actuated)},
+        "actions": _actions(stack),
+        "reference": {
+            "names": list(spec.ref_names),
+            "units": list(spec.ref_units),
+            "low": [float(v) for v in spec.ref_low],
+            "high": [float(v) for v in spec.ref_high],
+        },
+        "ee_target": {
+            "layout": ["x", "y", "z", "qw", "qx", "qy", "qz"],
+            "frame": "H, the heading frame (docs/design.md): position [m], unit quaternion",
+        },
+        "pd": {
+            "legs_kp": spec.legs_kp,
+            "legs_kd": spec.legs_kd,
+            "arm_kp": [float(v) for v in spec.arm_kp],
+            "arm_kd": [float(v) for v in spec.arm_kd],
+            "arm_gravity_compensation": spec.arm_gravity_compensation,
+        },
+        "loop": LOOP,
+    }
+
+
+LOOP = [
+    "every hlc_decimation-th LLC step, from the observation the last step left: latent = hlc(observation).latent",
+    "every LLC step: reference = knf_decoder(latent, ee_target), with the current EE target in H",
+    "write reference into the observation's partial_reference block, and the target's (x, y, z, rot6d) into the "
+    "newest ee_target_history frame",
+    "leg PD targets = llc(observation).leg_targets; arm PD targets = reference[3:]",
+    "after the control step: push the new frames into the histories, and llc(observation).action into action_history",
+]
+
+
+def _observation(stack: Stack) -> dict:
+    blocks, start = [], 0
+    for b in stack.blocks():
+        blocks.append(
+            {"name": b.name, "offset": start, "size": b.size, "frames": b.frames, "frame_size": b.size // b.frames,
+             "contents": b.what}
+        )  # fmt: skip
+        start += b.size
+    return {
+        "size": start,
+        "dtype": "float32",
+        "history_order": "newest frame first",
+        "normalisation": "inside the hlc and llc graphs: feed the raw observation",
+        "noise": "none added: training added noise to the legs, arm and torso frames; a robot's sensors bring their own",
+        "blocks": blocks,
+    }
+
+
+def _actions(stack: Stack) -> dict:
+    spec, env = stack.spec, stack.env
+    return {
+        "hlc": {
+            "clip": env.action_clip,
+            "latent_scale": env.latent_scale,
+            "latent": "latent_scale * tanh(clip(action, -clip, clip)), in the graph",
+        },
+        "llc": {
+            "joints": list(spec.legs),
+            "clip": env.llc.action_clip,
+            "scale": env.llc.action_scale,
+            "offset": [float(v) for v in spec.nominal_legs],
+            "leg_targets": "offset + scale * clip(action, -clip, clip) [rad], in the graph",
+        },
+        "arm": {"joints": list(spec.arm), "targets": "reference[3:] [rad], the KNF decoder's output"},
+    }
+
+
+def session(path: Path, threads: int = 1):
+    """An ONNX Runtime session on ``threads`` CPU threads, run sequentially (one control step at a time)."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
