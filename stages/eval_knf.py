@@ -68,11 +68,6 @@ def heldout_references(knf: Knf, n: int, seed: int) -> torch.Tensor:
     return sample_uniform(low, high, n, chunk_seed(seed, EVAL_STREAM, 0))
 
 
-def heldout_poses(knf: Knf, n: int, seed: int) -> torch.Tensor:
-    """FK poses (n, 7) of :func:`heldout_references`, float64."""
-    return knf.chain.pose(heldout_references(knf, n, seed))
-
-
 def _self_collision(hit: torch.Tensor, clear: torch.Tensor) -> dict:
     """Shares [%] of (poses, samples) solutions in the body: over all poses, over the clear ones."""
     hit = hit.double()
