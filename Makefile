@@ -25,7 +25,7 @@ ROBOT := $(wildcard robot_description/*.toml robot_description/*.urdf)
 CORE := $(shell find pake pake_cli stages -name '*.py' 2>/dev/null)
 STAGE := --profile $(PROFILE) --artifacts-dir "$(ARTIFACTS)"
 
-.PHONY: all dataset knf llc hlc report test test-slow lint bench venv clean-venv
+.PHONY: all dataset knf llc hlc report test test-slow test-numpy-floor lint bench venv clean-venv
 
 all: report
 
@@ -77,6 +77,16 @@ test: $(BIN)/.installed
 
 test-slow: $(BIN)/.installed
 	$(BIN)/python -m pytest -q -m slow
+
+# The lowest NumPy that pyproject.toml declares (numpy>=2.0), shadowing the venv's newer one, on
+# the tests that exercise the array code (kinematics, MDP terms and their replay, the flow).
+NUMPY_FLOOR := $(shell sed -n 's/.*"numpy>=\([0-9.]*\)".*/\1/p' pyproject.toml)
+NUMPY_FLOOR_DIR := .numpy-floor
+test-numpy-floor: $(BIN)/.installed
+	$(BIN)/pip install --quiet --no-deps --target $(NUMPY_FLOOR_DIR) 'numpy==$(NUMPY_FLOOR).*'
+	PYTHONPATH=$(NUMPY_FLOOR_DIR) $(BIN)/python -c 'import numpy; assert numpy.__version__.startswith("$(NUMPY_FLOOR)."), numpy.__version__; print("numpy", numpy.__version__)'
+	PYTHONPATH=$(NUMPY_FLOOR_DIR) $(BIN)/python -m pytest -q tests/test_kinematics.py tests/test_mdp.py \
+		tests/test_mdp_replay.py tests/test_knf_model.py tests/test_self_collision.py tests/test_config.py
 
 bench: $(BIN)/.installed
 	$(PAKE) bench fk

@@ -7,7 +7,16 @@ collaboratively achieve the same goal". LLC first because the pretrained LLC has
 targets near the home posture (Sec. III-C.1) and falls often under the KNF's whole-workspace
 references; the HLC learns on an LLC that has adapted to them, and the last half-phase leaves
 the HLC trained against the final LLC. ``order`` swaps the two. The artifact holds the HLC
-(``hlc/``) and the fine-tuned LLC (``llc/``). Rerunning the same command continues after the
+(``hlc/``) and the fine-tuned LLC (``llc/``).
+
+``ablation=true`` is the paper's (−)HLC (Sec. IV-B): stage 3 without an HLC. Only the LLC
+half-phases run, at z = 0, with the same LLC budget PAKE's LLC gets; the artifact holds ``llc/``
+only, and ``pake evaluate`` runs it at z = 0.
+
+Exploration: the HLC starts where (−)HLC stands. Its initial mean action is ≈ 0 (SB3's action
+layer is initialised with gain 0.01), i.e. z ≈ 0, and its initial std is small (``hlc_ppo.
+log_std_init``) with no entropy bonus to grow it: an exploration of std 0.61 in action space
+(latent std ≈ 0.37) shook the arm enough to raise the LLC's falls from 38 % to 50–56 %. Rerunning the same command continues after the
 last finished half-phase (with or without ``--resume``; only ``--force`` starts over).
 """
 
@@ -24,7 +33,7 @@ import torch
 
 from pake.artifacts import Artifact, ArtifactStore
 from pake.artifacts.atomic import recover_dir, remove_dir, swap_dir, write_atomic
-from pake.config import to_dict
+from pake.config import added_field, to_dict
 from pake.errors import PakeError
 from pake.hlc.env import HLCEnvConfig, SystemEnv
 from pake.llc.env import LLCEnvConfig
@@ -33,7 +42,7 @@ from pake.rl.curves import plot_run
 from pake.rl.frozen import FrozenPolicy
 from pake.rl.policy_io import POLICY_FILES, POLICY_JSON, TRAINING_TENSORS, save_policy
 from pake.rl.ppo_config import PPOConfig
-from pake.rl.training import build_model, make_vec_env, resume_model, train
+from pake.rl.training import PPORunner, build_model, make_vec_env, resume_model
 from pake.robot import DEFAULT_SPEC, load_spec
 from stages.common import StageOptions, StageRun, resolve_config, summary_table
 
@@ -41,6 +50,7 @@ KIND = "hlc"
 # HLC-large is the paper's network (same as the LLC, Sec. III-D.1); HLC-small a quarter of it.
 SIZES = {"large": ((256, 128), (512, 256, 128)), "small": ((128, 64), (256, 128, 64))}
 STATE_FILE = "phase_state.json"
+HLC_LOG_STD_INIT = -2.0
 
 
 @dataclass
@@ -53,7 +63,11 @@ class HLCTrainConfig:
     hlc_steps: int = 2_000_000  # per phase
     llc_steps: int = 1_000_000  # per phase
     order: tuple[str, str] = ("llc", "hlc")  # which controller trains first in each phase
-    hlc_ppo: PPOConfig = field(default_factory=lambda: PPOConfig(log_std_init=-0.5, ent_coef=0.001))
+    # (−)HLC: stage 3 with no HLC, the LLC fine-tuned at z = 0 for the same budget (Sec. IV-B).
+    ablation: bool = added_field(False)
+    # Initial std e^-2 = 0.14 in action space, latent std ≈ 0.09: small next to the KNF's latent
+    # scale 0.7, so the untrained HLC behaves like z = 0 (see the module docstring).
+    hlc_ppo: PPOConfig = field(default_factory=lambda: PPOConfig(log_std_init=HLC_LOG_STD_INIT, ent_coef=0.0))
     llc_ppo: PPOConfig = field(  # γ as in the LLC's pretraining (100 Hz)
         default_factory=lambda: PPOConfig(learning_rate=1e-4, lr_final=5e-5, ent_coef=0.0, gamma=0.995)
     )
@@ -68,6 +82,10 @@ class HLCTrainConfig:
             raise PakeError(f"order={list(self.order)}: expected 'hlc' and 'llc', once each")
         if self.phases <= 0:
             raise PakeError(f"phases={self.phases}: expected at least 1")
+
+    def parts(self) -> tuple[str, ...]:
+        """The half-phases of each phase, in order: the (−)HLC ablation has no HLC ones."""
+        return ("llc",) if self.ablation else self.order
 
 
 _SMOKE_PPO = {"n_envs": 2, "n_workers": 0, "n_steps": 64, "batch_size": 64, "n_epochs": 2, "checkpoint_every": 1}
@@ -94,9 +112,16 @@ PROFILES = {
         "hlc_ppo.overlap": True,
         "llc_ppo.overlap": True,
     },
-    # The paper: ≈ 1 B env steps for HLC training + LLC fine-tuning (Sec. IV-A).
-    "paper": {"phases": 20, "hlc_steps": 35_000_000, "llc_steps": 15_000_000},
+    # The paper: ≈ 1 B env steps for HLC training + LLC fine-tuning (Sec. IV-A). HLC steps are
+    # env.decimation = 2 simulation steps each: 20 × (15 M + 2 × 17.5 M) = 1.0 B.
+    "paper": {"phases": 20, "hlc_steps": 17_500_000, "llc_steps": 15_000_000},
 }
+
+
+def simulation_steps(cfg: HLCTrainConfig) -> int:
+    """Stage 3's budget in simulation (LLC) steps: an HLC step is ``env.decimation`` of them."""
+    hlc = 0 if cfg.ablation else cfg.hlc_steps * cfg.env.decimation
+    return cfg.phases * (hlc + cfg.llc_steps)
 
 
 def make_system_env(
@@ -171,6 +196,10 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
     # A rerun continues after the last finished half-phase whatever the flags; only --force starts over.
     root = stage.begin(fresh=opts.force).dir
     state = _state(root)
+    if not state["done"] and not opts.force and (shipped := stage.shipped_partial()) is not None:
+        shutil.copytree(shipped, root, dirs_exist_ok=True)  # a long run continues across machines
+        state = _state(root)
+        stage.log(f"continuing the run shipped in {shipped} after half-phases {state['done']}")
     hlc_dir, llc_dir = root / "hlc", root / "llc"
     for d in (hlc_dir, llc_dir):  # a run killed mid-swap left the last saved set aside
         recover_dir(d)
@@ -179,7 +208,7 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
         llc_dir.mkdir()
         for name in (*POLICY_FILES, TRAINING_TENSORS):
             shutil.copy2(llc_art.path / name, llc_dir / name)
-    for part in cfg.order:  # no curve keeps rows of a half-phase that was killed
+    for part in cfg.parts():  # no curve keeps rows of a half-phase that was killed
         keep_curve_rows(root / f"learning_curve_{part}.csv", state.get("curve_rows", {}).get(part, 0))
     torch.set_num_threads(cfg.hlc_ppo.torch_threads)
     env_fn = functools.partial(make_system_env, cfg.robot, cfg.env, str(knf_art.path), str(store.root))
@@ -187,7 +216,7 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
     wall = state.get("wall_s", 0.0)
     with stage.progress() as progress:
         for phase in range(cfg.phases):
-            for part in cfg.order:
+            for part in cfg.parts():
                 key = f"{phase}:{part}"
                 if key in state["done"]:
                     continue
@@ -209,19 +238,8 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
                         model = resume_model(hlc_dir, venv, root / "tb", p, cfg.seed)
                     else:
                         model = build_model(p, cfg.seed, venv, root / "tb")
-                    cb = train(
-                        model,
-                        steps,
-                        root,
-                        p,
-                        None,
-                        progress,
-                        f"phase{phase + 1}-{part}",
-                        "hlc_episode",
-                        log=stage.log,
-                        curve=curve.name,
-                        seed=seed,
-                    )
+                    runner = PPORunner(model, root, p, progress, "hlc_episode", log=stage.log, curve=curve.name)
+                    cb = runner.learn(steps, f"phase{phase + 1}-{part}", seed=seed)
                     _save_policy(model, venv, hlc_dir if part == "hlc" else llc_dir)
                 finally:
                     venv.close()
@@ -236,9 +254,9 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
         plot_run(root)
     metrics = {
         # HLC steps are ``decimation`` LLC steps each; counted here in LLC (simulation) steps.
-        "env_steps": cfg.phases * (cfg.hlc_steps * cfg.env.decimation + cfg.llc_steps),
+        "env_steps": simulation_steps(cfg),
         "wall_s": round(wall, 1),
-        "size": cfg.size,
+        "size": "none (ablation)" if cfg.ablation else cfg.size,
         "hlc": summaries.get("hlc", {}),
         "llc_finetune": summaries.get("llc", {}),
     }

@@ -21,12 +21,12 @@ from pake.artifacts import Artifact, ArtifactStore
 from pake.artifacts.atomic import remove_dir, write_atomic
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
-from pake.mdp.curriculum import passes_gate
+from pake.mdp.curriculum import Curriculum, passes_gate
 from pake.rl.callbacks import CHECKPOINT_DIR, CURVE_FILE, load_checkpoint_state, save_checkpoint, truncate_curve
 from pake.rl.curves import plot_run
 from pake.rl.policy_io import POLICY_JSON, save_policy
 from pake.rl.ppo_config import PPOConfig
-from pake.rl.training import build_model, make_vec_env, resume_model, train
+from pake.rl.training import PPORunner, build_model, make_vec_env, resume_model
 from pake.robot import DEFAULT_SPEC, load_spec
 from stages.common import (
     StageOptions,
@@ -278,23 +278,24 @@ def run_leg(opts: StageOptions, init_from: str | None = None) -> Artifact:
             f"training {remaining:,} env steps: {p.n_envs} envs on {p.n_workers} workers, rollout {batch:,}, "
             f"actor {list(p.pi)}, critic {list(p.vf)}"
         )
+        curriculum = Curriculum(
+            cfg.env.curriculum,
+            gate=functools.partial(curriculum_gate, cfg.env),
+            level=state.get("curriculum_level") if state else 0,
+        )
         with stage.progress() as progress:
-            cb = train(
+            runner = PPORunner(
                 model,
-                remaining,
                 root,
                 p,
-                cfg.env.curriculum,
                 progress,
-                "train-llc",
                 "llc_episode",
-                wall_s0=state["wall_s"] if state else 0.0,
-                reset_num_timesteps=state is None,
-                total=p.total_timesteps,
                 log=stage.log,
-                seed=cfg.seed + done_steps,
-                gate=functools.partial(curriculum_gate, cfg.env),
-                level0=state.get("curriculum_level") if state else 0,
+                curriculum=curriculum,
+                wall_s0=state["wall_s"] if state else 0.0,
+            )
+            cb = runner.learn(
+                remaining, "train-llc", seed=cfg.seed + done_steps, continues=state is not None, total=p.total_timesteps
             )
         save_checkpoint(model, root, cb.wall_s, cb.level)
         save_policy(model, venv, root, training=True)
@@ -303,7 +304,7 @@ def run_leg(opts: StageOptions, init_from: str | None = None) -> Artifact:
     metrics = {
         "env_steps": int(model.num_timesteps),
         "wall_s": round(cb.wall_s, 1),
-        "curriculum": cb.curriculum(cb.level),
+        "curriculum": curriculum.factor,
         "curriculum_level": cb.level,
         **cb.summary(),
     }

@@ -193,7 +193,7 @@ def test_a_plain_rerun_continues_after_the_last_finished_half_phase(pipeline, tm
     ds_id = knf.manifest["inputs"]["dataset"]["id"]
     shutil.copytree(root / "dataset" / ds_id, tmp_path / "dataset" / ds_id)
     calls = {"n": 0}
-    orig = train_hlc.train
+    orig = train_hlc.PPORunner.learn
 
     def interrupt_second(*args, **kwargs):
         calls["n"] += 1
@@ -201,12 +201,12 @@ def test_a_plain_rerun_continues_after_the_last_finished_half_phase(pipeline, tm
             raise KeyboardInterrupt
         return orig(*args, **kwargs)
 
-    monkeypatch.setattr(train_hlc, "train", interrupt_second)
+    monkeypatch.setattr(train_hlc.PPORunner, "learn", interrupt_second)
     with pytest.raises(KeyboardInterrupt):
         train_hlc.run(opts(tmp_path), knf.id, llc.id)
     partial = next((tmp_path / "hlc").glob(".partial-*"))
     assert len(json.loads((partial / train_hlc.STATE_FILE).read_text())["done"]) == 1
-    monkeypatch.setattr(train_hlc, "train", orig)
+    monkeypatch.setattr(train_hlc.PPORunner, "learn", orig)
     calls["n"] = 0
     llc_curve = partial / "learning_curve_llc.csv"
     rows = llc_curve.read_text().splitlines()

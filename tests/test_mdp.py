@@ -14,7 +14,7 @@ from pake.kinematics.self_collision import ArmBodyCollision
 from pake.mdp import rewards as R
 from pake.mdp.commands import CommandRanges, Commands, CommandSampler, lerp_range
 from pake.mdp.context import FeetTimers, build_context
-from pake.mdp.curriculum import CurriculumConfig, curriculum_factor, curriculum_progress, passes_gate
+from pake.mdp.curriculum import Curriculum, CurriculumConfig, curriculum_factor, curriculum_progress, passes_gate
 from pake.mdp.frames import quat_xyzw_to_matrix, rot_rp
 from pake.mdp.observations import History, ObservationBuilder, ObservationConfig
 from pake.mdp.terminations import TerminationConfig, fallen
@@ -347,6 +347,25 @@ def test_curriculum_gate_needs_tracking_and_few_falls():
     assert not passes_gate(gated, None, None)  # no finished episodes yet
     paper = CurriculumConfig(gate_tracking=0.0, gate_fall_rate=1.0)
     assert passes_gate(paper, None, None)
+
+
+def test_curriculum_object_advances_only_through_its_gate():
+    cfg = CurriculumConfig(initial=0.3, decay=0.9)
+    gated = Curriculum(cfg, gate=lambda s: s["ok"])
+    assert gated.factor == pytest.approx(0.3)
+    gated.advance({"ok": False})
+    gated.advance({})  # no finished episodes yet
+    assert gated.level == 0
+    gated.advance({"ok": True})
+    assert gated.level == 1 and gated.factor == pytest.approx(curriculum_factor(cfg, 1))
+    ungated = Curriculum(cfg)  # the paper's schedule: every iteration
+    for _ in range(3):
+        ungated.advance({})
+    assert ungated.level == 3
+    legacy = Curriculum(cfg, level=None)  # a run saved before levels were: one per iteration so far
+    legacy.start(iteration=7)
+    assert legacy.level == 7
+    assert Curriculum().factor == 1.0  # a stage without a curriculum
 
 
 def test_velocity_kernel_width_comes_from_the_config():

@@ -3,6 +3,7 @@ iterations as λ_c ← λ_c^d (the RaiSim-style schedule of Hwangbo et al. / Ji 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 
@@ -40,3 +41,30 @@ def passes_gate(cfg: CurriculumConfig, tracking: float | None, fall_rate: float 
 def curriculum_progress(cfg: CurriculumConfig, lambda_c: float) -> float:
     """Command-range progress u ∈ [0, 1] of a curriculum factor λ_c: the ranges widen with λ_c."""
     return (lambda_c - cfg.initial) / (1.0 - cfg.initial) if cfg.initial < 1.0 else 1.0
+
+
+class Curriculum:
+    """The curriculum during a training run: its level k, the factor λ_c(k) it gives, and the
+    gate that lets a PPO iteration raise k (none: every iteration does, the paper's schedule).
+    Without a config (a stage with no curriculum) the factor is 1."""
+
+    def __init__(
+        self, cfg: CurriculumConfig | None = None, gate: Callable[[dict], bool] | None = None, level: int | None = 0
+    ):
+        self.cfg, self.gate = cfg, gate
+        # None: a run from before the gate existed, which had advanced once per iteration; the
+        # runner sets it from the iteration count at the start.
+        self.level = level
+
+    def start(self, iteration: int) -> None:
+        if self.level is None:
+            self.level = iteration
+
+    @property
+    def factor(self) -> float:
+        return 1.0 if self.cfg is None else curriculum_factor(self.cfg, self.level or 0)
+
+    def advance(self, summary: dict) -> None:
+        """After an iteration with these episode statistics (empty: none ended yet)."""
+        if self.gate is None or (summary and self.gate(summary)):
+            self.level = (self.level or 0) + 1

@@ -1,4 +1,5 @@
-"""The PPO training callback: curriculum, per-term logging, learning curve, checkpoints, progress."""
+"""The PPO training callback of :class:`pake.rl.training.PPORunner`: curriculum, per-term logging,
+learning curve, checkpoints, progress."""
 
 from __future__ import annotations
 
@@ -8,12 +9,11 @@ import math
 import shutil
 import time
 from collections import deque
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
-from rich.progress import Progress, TaskID
+from rich.progress import TaskID
 from stable_baselines3.common.callbacks import BaseCallback
 
 from pake.artifacts.atomic import recover_dir, swap_dir
@@ -78,6 +78,23 @@ def keep_curve_rows(path: Path, n: int) -> None:
             csv.writer(f).writerows(rows[: n + 1])
 
 
+# What the progress bar shows of the recent episodes: (summary key, label, format).
+PROGRESS_FIELDS = (
+    ("reward", "r", ".1f"),
+    ("err_vel_xy", "v_err", ".2f"),
+    ("err_height", "h_err", ".3f"),
+    ("err_ee_pos", "ee_err", ".3f"),
+    ("fall_rate", "fall", ".0%"),
+)
+
+
+def progress_text(rate: float, summary: dict) -> str:
+    """The progress bar's rate column: speed and whichever of PROGRESS_FIELDS the episodes report."""
+    parts = [f"{rate:,.0f} steps/s"]
+    parts += [f"{label} {summary[k]:{fmt}}" for k, label, fmt in PROGRESS_FIELDS if k in summary]
+    return "  ".join(parts)
+
+
 class RolloutThreads(BaseCallback):
     """One torch thread while collecting rollouts, the configured number while updating.
 
@@ -98,38 +115,18 @@ class RolloutThreads(BaseCallback):
 
 
 class TrainingCallback(RolloutThreads):
-    """Once per PPO iteration: set λ_c, log episode statistics (TensorBoard + CSV), checkpoint.
+    """Once per PPO iteration of a :class:`~pake.rl.training.PPORunner`'s run: set λ_c from the
+    runner's curriculum and advance it, log episode statistics (TensorBoard + CSV curve),
+    checkpoint every ``ppo.checkpoint_every`` iterations, update the progress bar."""
 
-    The curriculum factor is ``curriculum(level)``; the level rises by one after each iteration
-    whose statistics pass ``gate`` (every iteration without a gate: the paper's schedule)."""
+    WINDOW = 200  # recent episodes the statistics average over
 
-    def __init__(
-        self,
-        root: Path,
-        curriculum: Callable[[int], float],
-        batch: int,
-        checkpoint_every: int,
-        progress: Progress,
-        task: TaskID,
-        wall_s0: float = 0.0,
-        window: int = 200,
-        episode_key: str = "llc_episode",
-        log: Callable[..., None] | None = None,  # (message, echo=...): StageRun.log
-        curve: str = CURVE_FILE,
-        gate: Callable[[dict], bool] | None = None,
-        level0: int | None = None,
-    ):
+    def __init__(self, runner, task: TaskID):
         super().__init__()
-        self.gate, self.level0 = gate, level0
-        self.root, self.curriculum, self.batch = root, curriculum, batch
-        self.checkpoint_every, self.progress, self.task = checkpoint_every, progress, task
-        self.wall_s0, self.t0 = wall_s0, time.perf_counter()
-        self.window = window
-        self.episodes: deque[dict] = deque(maxlen=window)
-        self.episode_key = episode_key
-        self.log = log
-        self.curve = curve
-        self.iteration_steps0 = 0
+        self.runner, self.task = runner, task
+        self.curriculum = runner.curriculum
+        self.wall_s0, self.t0 = runner.wall_s0, time.perf_counter()
+        self.episodes: deque[dict] = deque(maxlen=self.WINDOW)
         self.last_summary: dict = {}
         self.last_desc = ""
         self.start_iteration = 0
@@ -139,28 +136,32 @@ class TrainingCallback(RolloutThreads):
         return self.wall_s0 + time.perf_counter() - self.t0
 
     @property
+    def level(self) -> int:
+        return self.curriculum.level
+
+    @property
     def iteration(self) -> int:
-        return self.num_timesteps // self.batch
+        return self.num_timesteps // self.runner.batch
 
     def _on_training_start(self) -> None:
         super()._on_training_start()
         self.t_iter, self.steps_iter = time.perf_counter(), self.num_timesteps
         self.start_iteration = self.iteration
-        # A run from before the gate existed (no saved level) had advanced once per iteration.
-        self.level = self.iteration if self.level0 is None else self.level0
+        self.curriculum.start(self.iteration)
 
     def _on_rollout_start(self) -> None:
         # The previous rollout has been trained on: a checkpoint now is a consistent state.
-        if self.iteration > self.start_iteration and self.iteration % self.checkpoint_every == 0:
-            save_checkpoint(self.model, self.root, self.wall_s, self.level)
-            if self.log is not None and self.last_summary:
-                self.log(f"step {self.num_timesteps:,}: {self.last_desc}", echo=False)
-        self.training_env.env_method("set_curriculum", self.curriculum(self.level))
+        r = self.runner
+        if self.iteration > self.start_iteration and self.iteration % r.ppo.checkpoint_every == 0:
+            save_checkpoint(self.model, r.root, self.wall_s, self.level)
+            if r.log is not None and self.last_summary:
+                r.log(f"step {self.num_timesteps:,}: {self.last_desc}", echo=False)
+        self.training_env.env_method("set_curriculum", self.curriculum.factor)
         super()._on_rollout_start()
 
     def _on_step(self) -> bool:
         for info in self.locals["infos"]:
-            ep = info.get(self.episode_key)
+            ep = info.get(self.runner.episode_key)
             if ep is not None:
                 self.episodes.append(ep)
         return True
@@ -188,10 +189,10 @@ class TrainingCallback(RolloutThreads):
         rate = (self.num_timesteps - self.steps_iter) / max(now - self.t_iter, 1e-9)
         self.t_iter, self.steps_iter = now, self.num_timesteps
         s = self.summary()
-        lam = self.curriculum(self.level)  # the factor this rollout was collected with
+        lam = self.curriculum.factor  # the factor this rollout was collected with
         # The first rollouts of a run hold only the episodes that ended early (falls): not worth a
         # curve point until the window has about one episode per env.
-        plotted = s and len(self.episodes) >= min(self.training_env.num_envs, self.window)
+        plotted = s and len(self.episodes) >= min(self.training_env.num_envs, self.WINDOW)
         if plotted:
             for k, v in s.items():
                 self.logger.record(f"{'terms' if k.startswith('term_') else 'episode'}/{k}", v)
@@ -204,18 +205,14 @@ class TrainingCallback(RolloutThreads):
             "curriculum_level": self.level,
             **s,
         }
-        if self.gate is None or (s and self.gate(s)):
-            self.level += 1
+        self.curriculum.advance(s)
         if plotted:
             self._append_curve(self.last_summary)
-        desc = f"{rate:,.0f} steps/s"
-        if s:
-            desc += f"  r {s['reward']:.1f}  v_err {s['err_vel_xy']:.2f}  h_err {s['err_height']:.3f}  fall {s['fall_rate']:.0%}"
-        self.progress.update(self.task, completed=self.num_timesteps, rate=desc)
-        self.last_desc = desc
+        self.last_desc = desc = progress_text(rate, s)
+        self.runner.progress.update(self.task, completed=self.num_timesteps, rate=desc)
 
     def _append_curve(self, row: dict) -> None:
-        path = self.root / self.curve
+        path = self.runner.root / self.runner.curve
         new = not path.exists()
         fields = list(row)
         if not new:  # keep the columns of the file being continued

@@ -1,14 +1,14 @@
-"""PPO plumbing shared by the LLC and HLC stages: vector env + normaliser, model, training run."""
+"""PPO plumbing shared by the LLC and HLC stages: vector env + normaliser, model, the runner."""
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
+from rich.progress import Progress
 
-from pake.mdp.curriculum import CurriculumConfig, curriculum_factor
+from pake.mdp.curriculum import Curriculum
 from pake.rl.callbacks import CURVE_FILE, TrainingCallback
 from pake.rl.ppo_config import PPOConfig
 
@@ -78,49 +78,46 @@ def resume_model(directory: Path, venv, tb_dir: Path | None, ppo: PPOConfig, see
     return model
 
 
-def train(
-    model,
-    steps: int,
-    root: Path,
-    ppo: PPOConfig,
-    curriculum: CurriculumConfig | None,
-    progress,
-    label: str,
-    episode_key: str,
-    wall_s0: float = 0.0,
-    reset_num_timesteps: bool = True,
-    total: int | None = None,
-    log: Callable[..., None] | None = None,
-    curve: str = CURVE_FILE,
-    seed: int | None = None,
-    gate: Callable[[dict], bool] | None = None,
-    level0: int | None = None,
-) -> TrainingCallback:
-    """``model.learn`` for ``steps`` more env steps with the per-iteration callback; a progress
-    task of ``total`` steps (default: the model's step count + ``steps``). ``gate`` and
-    ``level0``: see :class:`TrainingCallback`."""
-    batch = ppo.n_envs * ppo.n_steps
-    schedule = (lambda _: 1.0) if curriculum is None else functools.partial(curriculum_factor, curriculum)
-    done = 0 if reset_num_timesteps else int(model.num_timesteps)
-    task = progress.add_task(label, total=total or done + steps, completed=done, rate="")
-    cb = TrainingCallback(
-        root,
-        schedule,
-        batch,
-        ppo.checkpoint_every,
-        progress,
-        task,
-        wall_s0=wall_s0,
-        episode_key=episode_key,
-        log=log,
-        curve=curve,
-        gate=gate,
-        level0=level0,
-    )
-    if seed is not None:
-        # PPO(seed=…) and PPO.load re-seed the env with the saved seed; a resumed run or a new
-        # training phase must draw fresh episodes, so the caller passes a seed of its own.
-        model.set_random_seed(seed)
-    if steps > 0:
-        model.learn(steps, callback=cb, reset_num_timesteps=reset_num_timesteps, tb_log_name=label)
-    return cb
+class PPORunner:
+    """A stage's PPO training run (rsl_rl's ``OnPolicyRunner`` shape): the model, where the run
+    writes (checkpoints, learning curve, log), how it reports, and the curriculum it drives.
+    :meth:`learn` trains for more steps and may be called again (the HLC stage's phases)."""
+
+    def __init__(
+        self,
+        model,
+        root: Path,
+        ppo: PPOConfig,
+        progress: Progress,
+        episode_key: str,
+        log: Callable[..., None] | None = None,
+        curve: str = CURVE_FILE,
+        curriculum: Curriculum | None = None,
+        wall_s0: float = 0.0,
+    ):
+        self.model, self.root, self.ppo, self.progress = model, root, ppo, progress
+        self.episode_key, self.log, self.curve = episode_key, log, curve
+        self.curriculum = curriculum or Curriculum()
+        self.wall_s0 = wall_s0
+
+    @property
+    def batch(self) -> int:
+        return self.ppo.n_envs * self.ppo.n_steps
+
+    def learn(
+        self, steps: int, label: str, seed: int | None = None, continues: bool = False, total: int | None = None
+    ) -> TrainingCallback:
+        """``model.learn`` for ``steps`` more env steps with the per-iteration callback, under a
+        progress task of ``total`` steps (default: what is done + ``steps``). ``continues``: the
+        model's step count goes on (a resumed run) instead of counting from 0 (a new phase)."""
+        done = int(self.model.num_timesteps) if continues else 0
+        task = self.progress.add_task(label, total=total or done + steps, completed=done, rate="")
+        cb = TrainingCallback(self, task)
+        if seed is not None:
+            # PPO(seed=…) and PPO.load re-seed the env with the saved seed; a resumed run or a new
+            # training phase must draw fresh episodes, so the caller passes a seed of its own.
+            self.model.set_random_seed(seed)
+        if steps > 0:
+            self.model.learn(steps, callback=cb, reset_num_timesteps=not continues, tb_log_name=label)
+        self.wall_s0 = cb.wall_s
+        return cb
