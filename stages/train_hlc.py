@@ -37,7 +37,7 @@ from pake.config import added_field, to_dict
 from pake.errors import PakeError
 from pake.hlc.env import HLCEnvConfig, SystemEnv
 from pake.llc.env import LLCEnvConfig
-from pake.rl.callbacks import CHECKPOINT_DIR, curve_rows, keep_curve_rows
+from pake.rl.callbacks import CHECKPOINT_DIR, curve_rows, load_checkpoint_state, truncate_curve
 from pake.rl.curves import plot_run
 from pake.rl.frozen import FrozenPolicy
 from pake.rl.policy_io import POLICY_FILES, POLICY_JSON, TRAINING_TENSORS, save_policy
@@ -179,6 +179,63 @@ def _save_policy(model, venv, directory: Path) -> None:
     swap_dir(tmp, directory)
 
 
+def _half_phase(cfg: HLCTrainConfig, stage: StageRun, root: Path, state: dict, phase: int, part: str, env_fn,
+                progress) -> dict:  # fmt: skip
+    """Train ``part`` ("llc" or "hlc") of ``phase`` with the other frozen inside, from its own
+    checkpoint if a killed run left one (every ``checkpoint_every`` PPO iterations), and record
+    it as done in ``state``. Returns the episode statistics it ended with."""
+    key = f"{phase}:{part}"
+    hlc_dir, llc_dir, ck = root / "hlc", root / "llc", root / CHECKPOINT_DIR
+    p = cfg.hlc_ppo if part == "hlc" else cfg.llc_ppo
+    steps = cfg.hlc_steps if part == "hlc" else cfg.llc_steps
+    seed = cfg.seed + 7919 * phase + (part == "llc")  # fresh episodes every half-phase
+    has_hlc = (hlc_dir / POLICY_JSON).is_file()
+    if part == "hlc":
+        fn = functools.partial(env_fn, str(llc_dir), None, "hlc")
+    else:
+        fn = functools.partial(env_fn, None, str(hlc_dir) if has_hlc else None, "llc")
+    curve = root / f"learning_curve_{part}.csv"
+    saved = load_checkpoint_state(root)
+    resumed = saved is not None and saved.get("half_phase") == key and saved["num_timesteps"] <= steps
+    if not resumed:
+        remove_dir(ck)  # another half-phase's: never continued by this one
+        saved = None
+    done = int(saved["num_timesteps"]) if saved else 0
+    # No curve keeps rows a killed run appended past what it recorded: this half-phase's past the
+    # checkpoint it continues from, the other controller's past its last finished half-phase.
+    rows = state.get("curve_rows", {})
+    truncate_curve(curve, done, after_row=rows.get(part, 0))
+    for other in {"llc", "hlc"} - {part}:
+        truncate_curve(root / f"learning_curve_{other}.csv", -1, after_row=rows.get(other, 0))
+    stage.log(
+        f"phase {phase + 1}/{cfg.phases}: training the {part.upper()} for {steps:,} steps"
+        + (f", continuing from its checkpoint at {done:,}" if saved else "")
+    )
+    venv = make_vec_env(fn, p, seed, batch_fn=fn)
+    try:
+        if saved:
+            model = resume_model(ck, venv, root / "tb", p, cfg.seed)
+        elif part == "llc" or has_hlc:
+            model = resume_model(llc_dir if part == "llc" else hlc_dir, venv, root / "tb", p, cfg.seed)
+        else:
+            model = build_model(p, cfg.seed, venv, root / "tb")
+        runner = PPORunner(
+            model, root, p, progress, "hlc_episode", log=stage.log, curve=curve.name,
+            wall_s0=float(saved["wall_s"]) if saved else 0.0, checkpoint_tag={"half_phase": key},
+        )  # fmt: skip
+        cb = runner.learn(
+            steps - done, f"phase{phase + 1}-{part}", seed=seed + done, continues=bool(saved), total=steps
+        )
+        _save_policy(model, venv, hlc_dir if part == "hlc" else llc_dir)
+    finally:
+        venv.close()
+    state["done"].append(key)
+    state["wall_s"] = state.get("wall_s", 0.0) + cb.wall_s
+    state.setdefault("curve_rows", {})[part] = curve_rows(curve)
+    write_atomic(root / STATE_FILE, json.dumps(state))
+    return cb.summary()
+
+
 def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) -> Artifact:
     """Train the HLC with LLC fine-tuning in phases. ``resume`` (the CLI's --resume) changes
     nothing: every rerun continues after the last finished half-phase."""
@@ -208,54 +265,21 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
         llc_dir.mkdir()
         for name in (*POLICY_FILES, TRAINING_TENSORS):
             shutil.copy2(llc_art.path / name, llc_dir / name)
-    for part in cfg.parts():  # no curve keeps rows of a half-phase that was killed
-        keep_curve_rows(root / f"learning_curve_{part}.csv", state.get("curve_rows", {}).get(part, 0))
     torch.set_num_threads(cfg.hlc_ppo.torch_threads)
     env_fn = functools.partial(make_system_env, cfg.robot, cfg.env, str(knf_art.path), str(store.root))
     summaries: dict[str, dict] = {}
-    wall = state.get("wall_s", 0.0)
     with stage.progress() as progress:
         for phase in range(cfg.phases):
             for part in cfg.parts():
-                key = f"{phase}:{part}"
-                if key in state["done"]:
-                    continue
-                p = cfg.hlc_ppo if part == "hlc" else cfg.llc_ppo
-                steps = cfg.hlc_steps if part == "hlc" else cfg.llc_steps
-                seed = cfg.seed + 7919 * phase + (part == "llc")  # fresh episodes every half-phase
-                has_hlc = (hlc_dir / POLICY_JSON).is_file()
-                if part == "hlc":
-                    fn = functools.partial(env_fn, str(llc_dir), None, "hlc")
-                else:
-                    fn = functools.partial(env_fn, None, str(hlc_dir) if has_hlc else None, "llc")
-                curve = root / f"learning_curve_{part}.csv"
-                stage.log(f"phase {phase + 1}/{cfg.phases}: training the {part.upper()} for {steps:,} steps")
-                venv = make_vec_env(fn, p, seed, batch_fn=fn)
-                try:
-                    if part == "llc":
-                        model = resume_model(llc_dir, venv, root / "tb", p, cfg.seed)
-                    elif has_hlc:
-                        model = resume_model(hlc_dir, venv, root / "tb", p, cfg.seed)
-                    else:
-                        model = build_model(p, cfg.seed, venv, root / "tb")
-                    runner = PPORunner(model, root, p, progress, "hlc_episode", log=stage.log, curve=curve.name)
-                    cb = runner.learn(steps, f"phase{phase + 1}-{part}", seed=seed)
-                    _save_policy(model, venv, hlc_dir if part == "hlc" else llc_dir)
-                finally:
-                    venv.close()
-                wall += cb.wall_s
-                summaries[part] = cb.summary()
-                state["done"].append(key)
-                state["wall_s"] = wall
-                state.setdefault("curve_rows", {})[part] = curve_rows(curve)
-                write_atomic(root / STATE_FILE, json.dumps(state))
+                if f"{phase}:{part}" not in state["done"]:
+                    summaries[part] = _half_phase(cfg, stage, root, state, phase, part, env_fn, progress)
     remove_dir(root / CHECKPOINT_DIR)  # the saved policies supersede it
     if list(root.glob("learning_curve*.csv")):
         plot_run(root)
     metrics = {
         # HLC steps are ``decimation`` LLC steps each; counted here in LLC (simulation) steps.
         "env_steps": simulation_steps(cfg),
-        "wall_s": round(wall, 1),
+        "wall_s": round(state.get("wall_s", 0.0), 1),
         "size": "none (ablation)" if cfg.ablation else cfg.size,
         "hlc": summaries.get("hlc", {}),
         "llc_finetune": summaries.get("llc", {}),

@@ -23,15 +23,18 @@ CHECKPOINT_DIR = "checkpoint"
 CURVE_FILE = "learning_curve.csv"
 
 
-def save_checkpoint(model, root: Path, wall_s: float, curriculum_level: int | None = None) -> None:
+def save_checkpoint(
+    model, root: Path, wall_s: float, curriculum_level: int | None = None, tag: dict | None = None
+) -> None:
     """Policy + optimiser, normaliser (safetensors + JSON, :mod:`pake.rl.policy_io`), step
     counter and curriculum level, written as one directory and swapped in
-    (:func:`~pake.artifacts.atomic.swap_dir`), so the checkpoint on disk is always a consistent set."""
+    (:func:`~pake.artifacts.atomic.swap_dir`), so the checkpoint on disk is always a consistent set.
+    ``tag``: what the run needs to know the checkpoint is its own (the HLC stage's half-phase)."""
     tmp = root / f"{CHECKPOINT_DIR}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     save_policy(model, model.get_vec_normalize_env(), tmp, training=True)
-    state = {"num_timesteps": int(model.num_timesteps), "wall_s": wall_s}
+    state = {"num_timesteps": int(model.num_timesteps), "wall_s": wall_s, **(tag or {})}
     if curriculum_level is not None:
         state["curriculum_level"] = int(curriculum_level)
     (tmp / "state.json").write_text(json.dumps(state))
@@ -48,13 +51,15 @@ def load_checkpoint_state(root: Path) -> dict | None:
         return None
 
 
-def truncate_curve(path: Path, max_steps: int) -> None:
-    """Drop learning-curve rows logged after the checkpoint a run resumes from."""
+def truncate_curve(path: Path, max_steps: int, after_row: int = 0) -> None:
+    """Drop learning-curve rows logged after the checkpoint a run resumes from; the first
+    ``after_row`` data rows (earlier phases, whose step counts started over) are kept as they are."""
     if not path.exists():
         return
     with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    kept = rows[:1] + [r for r in rows[1:] if r and int(r[0]) <= max_steps]
+        rows = [r for r in csv.reader(f) if r]
+    head = rows[: 1 + after_row]
+    kept = head + [r for r in rows[1 + after_row :] if int(r[0]) <= max_steps]
     with open(path, "w", newline="") as f:
         csv.writer(f).writerows(kept)
 
@@ -65,17 +70,6 @@ def curve_rows(path: Path) -> int:
         return 0
     with open(path, newline="") as f:
         return max(sum(1 for r in csv.reader(f) if r) - 1, 0)
-
-
-def keep_curve_rows(path: Path, n: int) -> None:
-    """Keep the first ``n`` data rows: drop what a killed training appended after its last save."""
-    if not path.exists():
-        return
-    with open(path, newline="") as f:
-        rows = [r for r in csv.reader(f) if r]
-    if len(rows) - 1 > n:
-        with open(path, "w", newline="") as f:
-            csv.writer(f).writerows(rows[: n + 1])
 
 
 # What the progress bar shows of the recent episodes: (summary key, label, format).
@@ -153,7 +147,7 @@ class TrainingCallback(RolloutThreads):
         # The previous rollout has been trained on: a checkpoint now is a consistent state.
         r = self.runner
         if self.iteration > self.start_iteration and self.iteration % r.ppo.checkpoint_every == 0:
-            save_checkpoint(self.model, r.root, self.wall_s, self.level)
+            save_checkpoint(self.model, r.root, self.wall_s, self.level, r.checkpoint_tag)
             if r.log is not None and self.last_summary:
                 r.log(f"step {self.num_timesteps:,}: {self.last_desc}", echo=False)
         self.training_env.env_method("set_curriculum", self.curriculum.factor)

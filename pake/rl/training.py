@@ -94,11 +94,13 @@ class PPORunner:
         curve: str = CURVE_FILE,
         curriculum: Curriculum | None = None,
         wall_s0: float = 0.0,
+        checkpoint_tag: dict | None = None,
     ):
         self.model, self.root, self.ppo, self.progress = model, root, ppo, progress
         self.episode_key, self.log, self.curve = episode_key, log, curve
         self.curriculum = curriculum or Curriculum()
         self.wall_s0 = wall_s0
+        self.checkpoint_tag = checkpoint_tag  # written into every checkpoint's state.json
 
     @property
     def batch(self) -> int:
