@@ -49,7 +49,7 @@ def train_llc(
     targets in half of the episodes (those four on the 2020 robot), then leg 5 continues that LLC
     on the corrected robot to 40 M with whole-range arm targets in three episodes of four.
     Example: train a finished LLC further (of an earlier robot version too, layouts permitting):
-    pake train-llc --init-from artifacts/pretrained/llc-local-aliengo2020 --set ppo.total_timesteps=48000000
+    pake train-llc --init-from artifacts/pretrained/llc-local --set ppo.total_timesteps=48000000
     """
     from stages import train_llc as stage
 

@@ -100,7 +100,7 @@ PROFILES = {
 # continues the 32 M LLC on Unitree's current Aliengo (heavier trunk, rotors, rated joints,
 # configured friction, arm–body contact) with three episodes in four reaching over the whole arm
 # range, where the 32 M LLC fell most.
-PREVIOUS_ROBOT_LLC = "local-fbc6e7c82c"  # leg 4, shipped as artifacts/pretrained/llc-local-aliengo2020
+PREVIOUS_ROBOT_LLC = "local-fbc6e7c82c"  # leg 4 of the 2020 robot (its evaluations: artifacts/pretrained/llc-local-aliengo2020.eval)
 LEGS: dict[str, list[dict]] = {
     "local": [
         {"ppo.total_timesteps": 20_000_000, "env.curriculum.gate_tracking": 0.6},

@@ -31,7 +31,7 @@ from pake.robot import load_spec
 
 SPEC = load_spec()
 FIXTURE = Path(__file__).parent / "data" / "llc_replay.npz"
-POLICY = Path(__file__).resolve().parents[1] / "artifacts" / "pretrained" / "llc-local-aliengo2020"
+POLICY = Path(__file__).resolve().parents[1] / "artifacts" / "pretrained" / "llc-local"
 CFG = LLCEnvConfig(episode_s=0.2, settle_s=0.1)  # 20-step episodes: the run crosses a reset
 N_ENVS = 2
 STEPS = 30
