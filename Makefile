@@ -25,9 +25,9 @@ ROBOT := $(wildcard robot_description/*.toml robot_description/*.urdf)
 CORE := $(shell find pake pake_cli stages -name '*.py' 2>/dev/null)
 STAGE := --profile $(PROFILE) --artifacts-dir "$(ARTIFACTS)"
 
-.PHONY: all dataset knf llc hlc report test test-slow test-numpy-floor lint bench venv clean-venv
+.PHONY: all dataset knf llc hlc hlc-small ablation umi case-study report test test-slow test-numpy-floor lint bench venv clean-venv
 
-all: report
+all: report case-study
 
 venv: $(BIN)/.installed
 
@@ -60,10 +60,38 @@ $(STAMPS)/hlc: $(STAMPS)/knf $(STAMPS)/llc $(CORE)
 	$(PAKE) train-hlc $(STAGE) --knf "$$(cat "$(STAMP_DIR)/knf")" --llc "$$(cat "$(STAMP_DIR)/llc")" --resume \
 		--stamp "$@"
 
-# Table I, violin plots, feasible workspace and report.md (an artifact of kind "report").
+# HLC-small: the same stage 3 with the smaller HLC network (docs/hlc.md).
+hlc-small: $(STAMPS)/hlc-small
+$(STAMPS)/hlc-small: $(STAMPS)/knf $(STAMPS)/llc $(CORE)
+	$(PAKE) train-hlc $(STAGE) --knf "$$(cat "$(STAMP_DIR)/knf")" --llc "$$(cat "$(STAMP_DIR)/llc")" --set size=small \
+		--stamp "$@"
+
+# The (−)HLC ablation: stage 3 without an HLC, the LLC fine-tuned at z = 0 for PAKE's LLC budget.
+ablation: $(STAMPS)/ablation
+$(STAMPS)/ablation: $(STAMPS)/knf $(STAMPS)/llc $(CORE)
+	$(PAKE) train-hlc $(STAGE) --knf "$$(cat "$(STAMP_DIR)/knf")" --llc "$$(cat "$(STAMP_DIR)/llc")" --set ablation=true \
+		--stamp "$@"
+
+# The Umi-on-Legs baseline's end-to-end policy (docs/baselines.md); hours at the local profile.
+umi: $(STAMPS)/umi
+$(STAMPS)/umi: $(BIN)/.installed $(ROBOT) $(CORE)
+	$(PAKE) train-umi $(STAGE) --stamp "$@"
+
+# Table I with paired differences, Table II, violins, Fig. 5 and report.md (kind "report"), every
+# method on the same episodes; VBC runs the pretrained LLC's legs with a DLS arm.
+METHOD = --method
 report: $(STAMPS)/report
-$(STAMPS)/report: $(STAMPS)/hlc $(CORE)
-	$(PAKE) evaluate $(STAGE) --hlc "$$(cat "$(STAMP_DIR)/hlc")" --stamp "$@"
+$(STAMPS)/report: $(STAMPS)/hlc $(STAMPS)/hlc-small $(STAMPS)/ablation $(STAMPS)/umi $(CORE)
+	$(PAKE) evaluate $(STAGE) --stamp "$@" \
+		$(METHOD) "PAKE=$$(cat "$(STAMP_DIR)/hlc")" $(METHOD) "HLC-small=$$(cat "$(STAMP_DIR)/hlc-small")" \
+		$(METHOD) "(-)HLC=$$(cat "$(STAMP_DIR)/ablation")" $(METHOD) "(-)HLC on PAKE's LLC=$$(cat "$(STAMP_DIR)/hlc")" \
+		$(METHOD) "VBC=$$(cat "$(STAMP_DIR)/llc")" $(METHOD) "Umi-on-Legs=$$(cat "$(STAMP_DIR)/umi")"
+
+# The case study (paper Sec. IV-C, Fig. 6): 30 s of Lissajous velocity commands, three EE
+# trajectories one after another.
+case-study: $(STAMPS)/case-study
+$(STAMPS)/case-study: $(STAMPS)/hlc $(CORE)
+	$(PAKE) case-study $(STAGE) --hlc "$$(cat "$(STAMP_DIR)/hlc")" --stamp "$@"
 
 # ---- checks -------------------------------------------------------------------------------
 # ruff's rules, the complexity gate (C901) among them, and mypy's settings are in pyproject.toml.
@@ -83,7 +111,7 @@ test-slow: $(BIN)/.installed
 NUMPY_FLOOR := $(shell sed -n 's/.*"numpy>=\([0-9.]*\)".*/\1/p' pyproject.toml)
 NUMPY_FLOOR_DIR := .numpy-floor
 test-numpy-floor: $(BIN)/.installed
-	$(BIN)/pip install --quiet --no-deps --target $(NUMPY_FLOOR_DIR) 'numpy==$(NUMPY_FLOOR).*'
+	$(BIN)/pip install --quiet --upgrade --no-deps --target $(NUMPY_FLOOR_DIR) 'numpy==$(NUMPY_FLOOR).*'
 	PYTHONPATH=$(NUMPY_FLOOR_DIR) $(BIN)/python -c 'import numpy; assert numpy.__version__.startswith("$(NUMPY_FLOOR)."), numpy.__version__; print("numpy", numpy.__version__)'
 	PYTHONPATH=$(NUMPY_FLOOR_DIR) $(BIN)/python -m pytest -q tests/test_kinematics.py tests/test_mdp.py \
 		tests/test_mdp_replay.py tests/test_knf_model.py tests/test_self_collision.py tests/test_config.py

@@ -42,7 +42,22 @@ def train_hlc(
 
 @app.command("evaluate")
 def evaluate_system(
-    hlc: Annotated[str, typer.Option("--hlc", help="HLC artifact id or path (its KNF is read from its manifest).")],
+    hlc: Annotated[
+        Optional[str],
+        typer.Option(
+            "--hlc",
+            help="HLC artifact id or path: evaluates PAKE and (-)HLC on PAKE's LLC (z = 0) from it "
+            "(shorthand for the two --method flags).",
+        ),
+    ] = None,
+    method: Annotated[
+        Optional[list[str]],
+        typer.Option(
+            "--method",
+            help="NAME=ARTIFACT, repeatable: a registered method and the artifact it runs, e.g. "
+            "--method PAKE=local-… --method '(-)HLC=local-…'. The first is the reference of the paired differences.",
+        ),
+    ] = None,
     profile: o.Profile = "local",
     artifacts_dir: o.ArtifactsDir = None,
     seed: o.Seed = None,
@@ -51,14 +66,17 @@ def evaluate_system(
     stamp: o.Stamp = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print Table I as JSON on stdout.")] = False,
 ) -> None:
-    """The paper's evaluation (Sec. IV-B): Table I, violin plots, feasible workspace, report.md.
+    """The paper's evaluation (Sec. IV-B): Table I with paired differences, Table II (feasible
+    workspace), violin plots, Fig. 5, report.md.
 
-    Every method sees the same fixed EE targets and velocity commands under one seed.
+    Every method sees the same fixed EE targets and velocity commands under one seed. Methods:
+    PAKE, HLC-small (hlc artifacts with an HLC), (-)HLC (an hlc artifact trained with ablation=true),
+    (-)HLC on PAKE's LLC (z = 0 on a PAKE artifact's fine-tuned LLC).
     """
     from stages import evaluate as stage
 
     o.check_stamp(stamp)
-    art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), hlc)
+    art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), hlc, method)
     o.write_stamp(stamp, art.id)
     if as_json:
         print(json.dumps(art.metrics["table"]))

@@ -12,11 +12,13 @@ import sys
 from pake.errors import PakeError
 from pake_cli import (  # noqa: F401  (each module registers its commands)
     artifacts_cmd,
+    case_study_cmd,
     dataset_cmd,
     deploy_cmd,
     hlc_cmd,
     knf_cmd,
     llc_cmd,
+    umi_cmd,
 )
 from pake_cli.app import app, err
 

@@ -205,6 +205,17 @@ class StageRun:
         return time.perf_counter() - self.t0
 
 
+def shown(path: Path, store: ArtifactStore) -> str:
+    """``path`` as a log line shows it: relative to the repository or the artifact root, so that
+    a shipped log names no directory of the machine it ran on."""
+    for root in (REPO_ROOT, store.root):
+        try:
+            return str(path.resolve().relative_to(Path(root).resolve()))
+        except ValueError:
+            continue
+    return path.name
+
+
 def pretrained_dirs(store: ArtifactStore) -> list[Path]:
     """Where shipped artifacts live: ``<artifacts>/pretrained`` and the repository's ``artifacts/pretrained``."""
     dirs = [store.root / "pretrained", REPO_ROOT / "artifacts" / "pretrained"]

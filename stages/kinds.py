@@ -14,6 +14,8 @@ CONFIG_CLASSES = {
     "llc": "stages.train_llc:LLCTrainConfig",
     "hlc": "stages.train_hlc:HLCTrainConfig",
     "report": "stages.evaluate:EvaluateConfig",
+    "umi": "stages.train_umi:UmiTrainConfig",
+    "case-study": "stages.case_study:CaseStudyConfig",
 }
 
 

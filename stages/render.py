@@ -111,7 +111,7 @@ def render_hlc(hlc_ref: str, store: ArtifactStore, robot: str, out: Path, second
     knf = store.load_input(hlc, "knf", "knf", robot_hash=spec.kinematic_hash)
     cfg = from_dict(HLCEnvConfig, hlc.config["env"], source=f"hlc {hlc.path} config:")
     cfg.llc.episode_s = seconds
-    env = METHODS["PAKE"].build(MethodInputs(spec, cfg, str(knf.path), str(store.root), hlc.path))
+    env = METHODS["PAKE"].build(MethodInputs(spec, cfg, hlc.path, knf_ref=str(knf.path), artifacts_dir=str(store.root)))
     env.reset(seed=seed)
     world = env.llc.world
     marker = _target_marker(world)

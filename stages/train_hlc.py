@@ -44,7 +44,7 @@ from pake.rl.policy_io import POLICY_FILES, POLICY_JSON, TRAINING_TENSORS, save_
 from pake.rl.ppo_config import PPOConfig
 from pake.rl.training import PPORunner, build_model, make_vec_env, resume_model
 from pake.robot import DEFAULT_SPEC, load_spec
-from stages.common import StageOptions, StageRun, resolve_config, summary_table
+from stages.common import StageOptions, StageRun, resolve_config, shown, summary_table
 
 KIND = "hlc"
 # HLC-large is the paper's network (same as the LLC, Sec. III-D.1); HLC-small a quarter of it.
@@ -256,7 +256,7 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
     if not state["done"] and not opts.force and (shipped := stage.shipped_partial()) is not None:
         shutil.copytree(shipped, root, dirs_exist_ok=True)  # a long run continues across machines
         state = _state(root)
-        stage.log(f"continuing the run shipped in {shipped} after half-phases {state['done']}")
+        stage.log(f"continuing the run shipped in {shown(shipped, stage.store)} after half-phases {state['done']}")
     hlc_dir, llc_dir = root / "hlc", root / "llc"
     for d in (hlc_dir, llc_dir):  # a run killed mid-swap left the last saved set aside
         recover_dir(d)

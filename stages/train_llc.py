@@ -34,6 +34,7 @@ from stages.common import (
     find_artifact,
     note_other_robot,
     resolve_config,
+    shown,
     summary_table,
 )
 
@@ -100,7 +101,8 @@ PROFILES = {
 # continues the 32 M LLC on Unitree's current Aliengo (heavier trunk, rotors, rated joints,
 # configured friction, arm–body contact) with three episodes in four reaching over the whole arm
 # range, where the 32 M LLC fell most.
-PREVIOUS_ROBOT_LLC = "local-fbc6e7c82c"  # leg 4 of the 2020 robot (its evaluations: artifacts/pretrained/llc-local-aliengo2020.eval)
+# Leg 4 of the 2020 robot (its evaluations: artifacts/pretrained/llc-local-aliengo2020.eval).
+PREVIOUS_ROBOT_LLC = "local-fbc6e7c82c"
 LEGS: dict[str, list[dict]] = {
     "local": [
         {"ppo.total_timesteps": 20_000_000, "env.curriculum.gate_tracking": 0.6},
@@ -236,7 +238,7 @@ def run_leg(opts: StageOptions, init_from: str | None = None) -> Artifact:
     if state is None and not opts.force and (shipped := stage.shipped_partial()) is not None:
         shutil.copytree(shipped, root, dirs_exist_ok=True)
         state = load_checkpoint_state(root)
-        stage.log(f"continuing the run shipped in {shipped}")
+        stage.log(f"continuing the run shipped in {shown(shipped, stage.store)}")
     if state is None:
         stage.log(f"no checkpoint in the partial directory; starting from {'--init-from' if init else 'scratch'}")
     torch.set_num_threads(cfg.ppo.torch_threads)

@@ -9,7 +9,7 @@ from pathlib import Path
 from helpers import stage_opts
 
 from pake.artifacts import Artifact
-from stages import evaluate, gen_dataset, train_hlc, train_knf, train_llc
+from stages import case_study, evaluate, gen_dataset, train_hlc, train_knf, train_llc, train_umi
 from stages.common import StageRun, resolve_config
 
 STAGES = {
@@ -18,6 +18,8 @@ STAGES = {
     "llc": (train_llc.LLCTrainConfig, train_llc.PROFILES),
     "hlc": (train_hlc.HLCTrainConfig, train_hlc.PROFILES),
     "report": (evaluate.EvaluateConfig, evaluate.PROFILES),
+    "umi": (train_umi.UmiTrainConfig, train_umi.PROFILES),
+    "case-study": (case_study.CaseStudyConfig, case_study.PROFILES),
 }
 
 

@@ -127,13 +127,53 @@ def test_episode_specs_are_one_per_seed_and_shared_by_methods():
 def test_evaluate_writes_table_i_and_report(pipeline):
     root, _, _, hlc = pipeline
     art = evaluate.run(opts(root), hlc.id)
-    for name in ("table_i.md", "table_i.csv", "table_i.json", "episodes.csv", "violin.png", "report.md"):
+    for name in ("table_i.md", "table_i.csv", "table_i.json", "episodes.csv", "violin.png", "errors_3d.png"):
         assert (art.path / name).is_file(), name
     table = art.metrics["table"]
-    assert set(table) == {"PAKE", "(-)HLC"}
+    assert list(table) == ["PAKE", "(-)HLC on PAKE's LLC"]  # --hlc: both from the one artifact
     assert set(table["PAKE"]["errors"]) == {"ee_pos", "ee_ori", "vel_xy", "yaw_rate"}
+    for row in table.values():  # every episode enters every number, falls before settling too
+        assert all(s["n"] == 4 for s in row["errors"].values()) and 0.0 <= row["success_rate"] <= 1.0
+    assert set(table["(-)HLC on PAKE's LLC"]["paired"]) == {
+        "reference",
+        "ee_pos",
+        "ee_ori",
+        "vel_xy",
+        "yaw_rate",
+        "success",
+    }
     report = (art.path / "report.md").read_text()
     assert "![violin plot](violin.png)" in report and (art.path / "table_i.md").read_text() in report
+    assert "(-)HLC on PAKE's LLC − PAKE |" in report and "![errors over the workspace](errors_3d.png)" in report
+    # The same two methods as --method flags are the same report.
+    flags = [f"PAKE={hlc.id}", f"(-)HLC on PAKE's LLC={hlc.id}"]
+    assert evaluate.run(opts(root), method_flags=flags).id == art.id
+
+
+def test_evaluate_compares_pake_with_the_trained_ablation(pipeline):
+    """Three methods from two artifacts on identical episodes: PAKE, the (−)HLC ablation (stage 3
+    trained without an HLC) and z = 0 on PAKE's LLC."""
+    import csv
+
+    root, knf, llc, hlc = pipeline
+    ablation = train_hlc.run(opts(root, "ablation=true"), knf.id, llc.id)
+    flags = [f"PAKE={hlc.id}", f"(-)HLC={ablation.id}", f"(-)HLC on PAKE's LLC={hlc.id}"]
+    art = evaluate.run(opts(root, "workers=1"), method_flags=flags)
+    assert {k: v["id"] for k, v in art.manifest["inputs"].items()} == {
+        "hlc": hlc.id,
+        "hlc2": ablation.id,
+        "knf": knf.id,
+    }
+    assert art.config["methods"] == ["PAKE", "(-)HLC", "(-)HLC on PAKE's LLC"]
+    assert art.config["artifacts"] == ["hlc", "hlc2", "hlc"]
+    with open(art.path / "episodes.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    by = {m: [(r["episode"], r["x"], r["y"], r["z"]) for r in rows if r["method"] == m] for m in art.config["methods"]}
+    assert by["PAKE"] == by["(-)HLC"] == by["(-)HLC on PAKE's LLC"] and len(by["PAKE"]) == 4
+    table = art.metrics["table"]
+    assert "paired" not in table["PAKE"] and table["(-)HLC"]["paired"]["reference"] == "PAKE"
+    with pytest.raises(PakeError, match="--method PAKE="):
+        evaluate.run(opts(root), method_flags=[f"PAKE={ablation.id}"])  # an ablation run has no HLC
 
 
 def test_evaluate_lockstep_groups_change_no_episode(pipeline):
@@ -158,7 +198,7 @@ def test_evaluate_refuses_bad_inputs(pipeline, tmp_path):
     with pytest.raises(PakeError, match="not found"):
         evaluate.run(opts(root), "no-such-hlc")
     with pytest.raises(PakeError, match="unknown"):
-        evaluate.run(opts(root, "methods=['PAKE', 'VBC']"), hlc.id)
+        evaluate.run(opts(root, "methods=['PAKE', 'NoSuch']"), hlc.id)
     # An HLC env whose LLC interface differs from the pretrained LLC's is refused.
     _, knf, llc, _ = pipeline
     with pytest.raises(PakeError, match="env.action_scale"):
@@ -182,6 +222,40 @@ def test_render_hlc_draws_the_whole_system(pipeline, tmp_path):
     assert Image.open(gif).n_frames == 2  # 0.2 s at 10 frames/s: plays in real time
     with pytest.raises(PakeError, match="--out"):
         render_hlc(hlc.id, ArtifactStore(root), str(SPEC.path), tmp_path / "h.avi", 0.2, 10, 0)
+
+
+def test_a_half_phase_killed_midway_continues_from_its_checkpoint(pipeline, tmp_path, monkeypatch):
+    """A half-phase interrupted after some PPO iterations goes on from its last checkpoint (not
+    from its start), the checkpoint names its half-phase, and the curve keeps no row past it."""
+    from pake.rl import callbacks
+
+    root, knf, llc, _ = pipeline
+    for art in (knf, llc):
+        shutil.copytree(art.path, tmp_path / art.kind / art.id)
+    ds_id = knf.manifest["inputs"]["dataset"]["id"]
+    shutil.copytree(root / "dataset" / ds_id, tmp_path / "dataset" / ds_id)
+    sets = ("hlc_steps=384", "hlc_ppo.checkpoint_every=1")  # three HLC iterations of 128 steps
+    orig, calls = callbacks.TrainingCallback._on_rollout_end, {"n": 0}
+
+    def interrupt_third_hlc_iteration(self):
+        orig(self)
+        if self.runner.checkpoint_tag == {"half_phase": "0:hlc"}:
+            calls["n"] += 1
+            if calls["n"] == 3:
+                raise KeyboardInterrupt
+
+    monkeypatch.setattr(callbacks.TrainingCallback, "_on_rollout_end", interrupt_third_hlc_iteration)
+    with pytest.raises(KeyboardInterrupt):
+        train_hlc.run(opts(tmp_path, *sets), knf.id, llc.id)
+    partial = next((tmp_path / "hlc").glob(".partial-*"))
+    saved = json.loads((partial / "checkpoint" / "state.json").read_text())
+    assert saved["half_phase"] == "0:hlc" and saved["num_timesteps"] == 256
+    monkeypatch.undo()
+    art = train_hlc.run(opts(tmp_path, *sets), knf.id, llc.id)
+    assert "training the HLC for 384 steps, continuing from its checkpoint at 256" in (art.path / "log.txt").read_text()
+    steps = [int(line.split(",")[0]) for line in (art.path / "learning_curve_hlc.csv").read_text().splitlines()[1:]]
+    assert steps == sorted(set(steps)) and steps[-1] == 384  # no row of the killed iteration twice
+    assert not art.verify()
 
 
 def test_a_plain_rerun_continues_after_the_last_finished_half_phase(pipeline, tmp_path, monkeypatch):

@@ -93,11 +93,12 @@ def test_feasible_workspace_volume_and_torso_exclusion():
     targets = np.vstack((cube, inside, [[5.0, 5.0, 5.0]]))
     pos = np.r_[np.zeros(9), 1.0]  # the far point fails every position threshold
     ori = np.zeros(10)
+    # The torso box (0.2 m a side, inside the unit cube) is a region subtracted from the hull.
     vol = M.feasible_workspace(targets, pos, ori, torso_center=np.array([0.5, 0.5, 0.5]), torso_size=np.full(3, 0.2))
-    assert vol["pos<0.10"] == pytest.approx(1.0)
+    assert vol["pos<0.10"] == pytest.approx(1.0 - 0.2**3)
     ori_bad = np.r_[np.ones(8), 0.0, 0.0]
     vol = M.feasible_workspace(targets, pos, ori_bad, np.array([0.5, 0.5, 0.5]), np.full(3, 0.2))
-    assert vol["ori<0.20"] == 0.0 and vol["pos<0.10"] == pytest.approx(1.0)
+    assert vol["ori<0.20"] == 0.0 and vol["pos<0.10"] == pytest.approx(1.0 - 0.2**3)
 
 
 def test_bench_hlc_prints_the_design_contract(tmp_path):

@@ -395,7 +395,9 @@ def test_resume_picks_up_a_shipped_partial_run(tmp_path, monkeypatch):
     partial.rename(shipped)
     art = train_llc.run(opts(tmp_path, *THREE), resume=True)
     assert art.metrics["env_steps"] == 384
-    assert "continuing the run shipped in" in (art.path / "log.txt").read_text()
+    assert (
+        f"continuing the run shipped in pretrained/{shipped.name}" in (art.path / "log.txt").read_text()
+    )  # no machine path
 
 
 def test_a_shipped_finished_llc_counts_as_built(smoke_llc, tmp_path):

@@ -38,13 +38,27 @@ def test_make_all_with_a_space_in_the_artifacts_path(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     calls = [line.split("|")[:-1] for line in (bin_dir / "calls.log").read_text().splitlines()]
-    assert [c[0] for c in calls] == ["gen-dataset", "train-knf", "train-llc", "train-hlc", "evaluate"]
+    assert [c[0] for c in calls] == [
+        "gen-dataset",
+        "train-knf",
+        "train-llc",
+        *["train-hlc"] * 3,  # PAKE, HLC-small, the (−)HLC ablation
+        "train-umi",
+        "evaluate",
+        "case-study",
+    ]
     for call in calls:
         assert call[call.index("--artifacts-dir") + 1] == str(artifacts)
         assert call[call.index("--stamp") + 1].startswith(f"{artifacts}/.stamps/smoke/")
     assert calls[1][calls[1].index("--dataset") + 1] == "smoke-0123456789"
     assert calls[3][calls[3].index("--knf") + 1] == calls[3][calls[3].index("--llc") + 1] == "smoke-0123456789"
-    for stage in ("dataset", "knf", "llc", "hlc", "report"):
+    assert [a for a in calls[4] if a.startswith("size=")] == ["size=small"]
+    assert [a for a in calls[5] if a.startswith("ablation=")] == ["ablation=true"]
+    methods = [calls[7][i + 1] for i, a in enumerate(calls[7]) if a == "--method"]
+    assert methods == [
+        f"{m}=smoke-0123456789" for m in ("PAKE", "HLC-small", "(-)HLC", "(-)HLC on PAKE's LLC", "VBC", "Umi-on-Legs")
+    ]
+    for stage in ("dataset", "knf", "llc", "hlc", "hlc-small", "ablation", "umi", "report", "case-study"):
         assert (artifacts / ".stamps" / "smoke" / stage).read_text() == "smoke-0123456789\n"
     again = subprocess.run(
         ["make", "-C", str(REPO), "all", "PROFILE=smoke", f"ARTIFACTS={artifacts}", f"BIN={bin_dir}"],

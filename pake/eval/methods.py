@@ -1,7 +1,12 @@
-"""The methods that ``pake evaluate`` compares. Each is one registry entry: a function that builds
-an environment which tracks a given EE target and velocity command on its own (``step(None)``)
-and reports per-episode errors in ``info["hlc_episode"]["errors"]``. A baseline (VBC-like,
-UMI-on-Legs-like) is one more entry with its own env builder."""
+"""The methods that ``pake evaluate`` compares. Each is one registry entry: the kind of artifact it
+runs (``pake evaluate --method NAME=ARTIFACT``), a check that the artifact is one it can run, and
+a function that builds an environment which tracks a given EE target and velocity command on its
+own (``step_batch(None)``, ``reset_env``) and reports per-episode errors in
+``info["hlc_episode"]``: ``errors`` averaged after the settling time and ``errors_all`` averaged
+over every step from the start (what an episode that falls before settling is scored by; see
+docs/evaluate.md). A baseline (VBC-like, UMI-on-Legs-like) is one more entry with its own env
+builder, of the signature ``build(inputs, num_envs=1)``.
+"""
 
 from __future__ import annotations
 
@@ -16,39 +21,116 @@ from pake.robot import RobotSpec
 
 @dataclass(frozen=True)
 class MethodInputs:
-    """What methods may use: the robot, the env config and the trained artifacts' directories."""
+    """What a method's env builder may use: the robot, the env config it runs in (its own
+    artifact's, with the evaluation's episode timing), its artifact directory and, for a
+    method that needs one, the KNF (the artifact's own ``knf`` input) and the artifact root."""
 
     spec: RobotSpec
     env: HLCEnvConfig
-    knf_ref: str
-    artifacts_dir: str
-    hlc_dir: Path  # the hlc artifact: hlc/ (policy) and llc/ (fine-tuned LLC)
+    artifact: Path  # the method's own artifact directory (of kind Method.kind)
+    knf_ref: str | None = None  # the KNF artifact's path, where Method.needs_knf
+    artifacts_dir: str | None = None  # the artifact root the KNF is loaded from
 
 
 @dataclass(frozen=True)
 class Method:
+    """One evaluated method. ``check`` gets the artifact's config and says why this method cannot
+    run it (one phrase), or returns None."""
+
     name: str
     description: str
-    build: Callable[..., SystemEnv]  # (inputs, num_envs=1) -> a system env of num_envs envs
+    kind: str  # the artifact kind it runs: "hlc" or "llc"
+    build: Callable[..., SystemEnv]  # (inputs: MethodInputs, num_envs: int = 1) -> env of num_envs envs
+    check: Callable[[dict], str | None] = lambda config: None  # default: any artifact of its kind
+    needs_knf: bool = True  # the artifact records the KNF it was trained with (input "knf")
 
 
 def _knf(inp: MethodInputs):
     from pake.knf.decode import Knf
 
+    if inp.knf_ref is None or inp.artifacts_dir is None:
+        raise ValueError("this method needs a KNF: MethodInputs.knf_ref and artifacts_dir")
     return Knf.load(inp.knf_ref, inp.artifacts_dir, inp.spec)
 
 
 def _pake(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
-    llc, hlc = FrozenPolicy.load(inp.hlc_dir / "llc"), FrozenPolicy.load(inp.hlc_dir / "hlc")
+    """The HLC (``hlc/``) choosing z, the KNF decoding, the fine-tuned LLC (``llc/``) tracking."""
+    llc, hlc = FrozenPolicy.load(inp.artifact / "llc"), FrozenPolicy.load(inp.artifact / "hlc")
     return SystemEnv(inp.spec, inp.env, _knf(inp), llc_policy=llc, hlc_policy=hlc, learner=None, num_envs=num_envs)
 
 
-def _no_hlc(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
-    llc = FrozenPolicy.load(inp.hlc_dir / "llc")
+def _zero_latent(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
+    """The KNF decoded at z = 0, the artifact's ``llc/`` tracking: no HLC."""
+    llc = FrozenPolicy.load(inp.artifact / "llc")
     return SystemEnv(inp.spec, inp.env, _knf(inp), llc_policy=llc, hlc_policy=None, learner=None, num_envs=num_envs)
 
 
+def _vbc(inp: MethodInputs, num_envs: int = 1):
+    """VBC: the pretrained LLC's legs with the torso at nominal, a DLS IK arm (pake/eval/vbc.py)."""
+    from pake.eval.vbc import build_vbc
+
+    return build_vbc(inp, num_envs)
+
+
+def _umi(inp: MethodInputs, num_envs: int = 1):
+    """Umi-on-Legs: one end-to-end policy for all 18 joints, no velocity command (pake/umi/)."""
+    from pake.umi.eval import build_umi
+
+    return build_umi(inp, num_envs)
+
+
+def _with_hlc(config: dict) -> str | None:
+    return "is a (−)HLC ablation run (ablation = true), it has no HLC" if config.get("ablation") else None
+
+
+def _large_hlc(config: dict) -> str | None:
+    if (why := _with_hlc(config)) is not None:
+        return why
+    return None if config.get("size", "large") == "large" else f"has an HLC of size {config.get('size')!r}, not 'large'"
+
+
+def _small_hlc(config: dict) -> str | None:
+    if (why := _with_hlc(config)) is not None:
+        return why
+    return None if config.get("size") == "small" else f"has an HLC of size {config.get('size')!r}, not 'small'"
+
+
+def _ablation(config: dict) -> str | None:
+    return None if config.get("ablation") else "was trained with an HLC (ablation = false), not the (−)HLC ablation"
+
+
 METHODS: dict[str, Method] = {
-    "PAKE": Method("PAKE", "HLC in the KNF latent space + fine-tuned LLC (paper Sec. III-D)", _pake),
-    "(-)HLC": Method("(-)HLC", "ablation: KNF decoded at z = 0, same fine-tuned LLC (paper Sec. IV-B)", _no_hlc),
+    m.name: m
+    for m in (
+        Method("PAKE", "HLC in the KNF latent space + fine-tuned LLC (paper Sec. III-D)", "hlc", _pake, _large_hlc),
+        Method("HLC-small", "PAKE with the smaller HLC network (paper Sec. IV-B)", "hlc", _pake, _small_hlc),
+        Method(
+            "(-)HLC",
+            "ablation: stage 3 trained without an HLC, its LLC run with the KNF at z = 0 (paper Sec. IV-B)",
+            "hlc",
+            _zero_latent,
+            _ablation,
+        ),
+        Method(
+            "(-)HLC on PAKE's LLC",
+            "diagnostic: the KNF at z = 0 on PAKE's fine-tuned LLC (the same artifact, its HLC left out)",
+            "hlc",
+            _zero_latent,
+            _with_hlc,
+        ),
+        Method(
+            "VBC",
+            "baseline (Liu et al. 2024): RL legs (the pretrained LLC, torso at nominal) + DLS IK arm",
+            "llc",
+            _vbc,
+            needs_knf=False,
+        ),
+        Method(
+            "Umi-on-Legs",
+            "baseline (Ha et al. 2024): one end-to-end PPO policy for all joints, EE targets in the body frame",
+            "umi",
+            _umi,
+            needs_knf=False,
+        ),
+    )
 }

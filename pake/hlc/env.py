@@ -16,20 +16,25 @@ Like :class:`pake.llc.env.LLCEnv`, one env object holds ``num_envs`` systems (on
 env inside): the KNF decodes, the frozen policies' inference and the LLC's MDP terms run once
 per step for all of them (:meth:`SystemEnv.step_batch`, :meth:`SystemEnv.reset_env`); with
 ``num_envs = 1`` it is a plain gymnasium env.
+
+An episode holds one velocity command and one EE trajectory unless its reset is given a velocity
+schedule or a sequence of trajectories (pake/hlc/schedule.py): the case study (Sec. IV-C).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, cast
 
 import gymnasium as gym
 import numpy as np
 import torch
 
 from pake import ranges
-from pake.eval.metrics import orientation_error, position_error
-from pake.hlc.bezier import WEIGHT_RANGE, RationalBezier, sample_trajectory
+from pake.eval.metrics import orientation_error, planar_velocity_error, position_error, yaw_rate_error
+from pake.hlc.bezier import WEIGHT_RANGE, sample_trajectory
+from pake.hlc.schedule import PoseTrajectory, TrajectorySequence, VelocitySchedule
+from pake.kinematics import PartialChain
 from pake.llc.env import LLCEnv, LLCEnvConfig, env_generator, one_env_only
 from pake.mdp.commands import N_TORSO, Commands, lerp_range
 from pake.mdp.frames import quat_wxyz_to_matrix
@@ -90,23 +95,26 @@ class SystemEnv(gym.Env):
         if cfg.decimation < 1:
             raise ValueError(f"decimation={cfg.decimation}: expected at least 1")
         self.cfg, self.knf, self.learner, self.num_envs = cfg, knf, learner, num_envs
+        self.latent_dim = 0 if knf is None else knf.latent_dim  # a baseline without a KNF (pake/eval/vbc.py)
+        self.chain = PartialChain.from_spec(spec)  # random EE targets are FK poses of this chain
         self.llc_policy, self.hlc_policy = llc_policy, hlc_policy
         self.render_mode = None
         self.llc = LLCEnv(spec, cfg.llc, num_envs=num_envs)
         self.llc.set_curriculum(1.0)  # curriculum factors at their maximum (Sec. III-D.2)
         self.robot = spec
         self.observation_space = self.llc.observation_space
-        dim = knf.latent_dim if learner == "hlc" else self.llc.n_legs  # the LLC acts on the legs
+        dim = self.latent_dim if learner == "hlc" else self.llc.n_legs  # the LLC acts on the legs
         clip = cfg.action_clip if learner == "hlc" else cfg.llc.action_clip
         self.action_space = gym.spaces.Box(-clip, clip, (dim,), np.float32)
         n = num_envs
         self.rngs: list[np.random.Generator | None] = [None] * n
-        self.trajs: list[RationalBezier | None] = [None] * n
+        self.trajs: list[PoseTrajectory | None] = [None] * n
+        self.schedules: list[VelocitySchedule | None] = [None] * n  # None: the episode's command is held
         self.ref_pending = np.zeros((n, spec.ref_dim))  # decoded for the coming LLC step
         self.ref_applied = np.zeros((n, spec.ref_dim))  # acting in the last LLC step
         self.has_applied = np.zeros(n, dtype=bool)  # no smoothness penalty on an episode's first step
-        self.z = np.zeros((n, knf.latent_dim))
-        self.err_sum = np.zeros((n, 2))  # EE position, orientation errors after settling
+        self.z = np.zeros((n, self.latent_dim))
+        self.err_sum = np.zeros((n, 2 + len(self.ALL_STEP_ERRORS)))  # see _record_errors
         self.err_n = np.zeros(n, dtype=np.int64)
 
     # ---- one env (gymnasium API, num_envs = 1) ----------------------------------------
@@ -128,13 +136,22 @@ class SystemEnv(gym.Env):
     def latent(self, hlc_action: np.ndarray | None) -> np.ndarray:
         """z = λ·tanh(a) (Eq. 1, of one action or a batch); no HLC → z = 0."""
         if hlc_action is None:
-            return np.zeros(self.knf.latent_dim)
+            return np.zeros(self.latent_dim)
         return latent_from_action(hlc_action, self.cfg)
 
     def decode(self, z: np.ndarray, pose: np.ndarray) -> np.ndarray:
         return _decode_many(self.knf, z[None], pose[None])[0]
 
-    def trajectory(self, j: int = 0) -> RationalBezier:
+    def initial_reference(self, pose: np.ndarray) -> np.ndarray:
+        """The partial reference an episode starts from (its arm's initial joints): the decode at
+        z = 0. A baseline without a KNF overrides it and :meth:`references` (pake/eval/vbc.py)."""
+        return self.decode(np.zeros(self.latent_dim), pose)
+
+    def references(self, rows: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """These envs' partial references for their coming LLC step, towards EE targets ``poses``."""
+        return _decode_many(self.knf, self.z[rows], poses)
+
+    def trajectory(self, j: int = 0) -> PoseTrajectory:
         """Env ``j``'s EE target trajectory, drawn (or given) at its reset."""
         traj = self.trajs[j]
         if traj is None:
@@ -150,9 +167,21 @@ class SystemEnv(gym.Env):
         what a frozen LLC and a learning one see."""
         if len(rows) == 0:
             return
+        self._schedule_velocity(rows)
         poses = np.stack([self.target_pose(j) for j in rows])
-        self.ref_pending[rows] = _decode_many(self.knf, self.z[rows], poses)
+        self.ref_pending[rows] = self.references(rows, poses)
         self.llc.set_reference(self.ref_pending[rows], poses, rows)
+
+    def _schedule_velocity(self, rows: np.ndarray) -> None:
+        """The velocity command of the coming LLC step of these envs, for those whose episode has a
+        schedule (the standing flag follows it); the others hold their episode's command."""
+        standing = cast(np.ndarray, self.llc.cmd.standing)  # a batch's commands: one flag per env
+        for j in rows:
+            schedule = self.schedules[j]
+            if schedule is not None:
+                vel = schedule.velocity(self.llc.steps[j] * self.cfg.llc.world.control_dt)
+                self.llc.cmd.vel[j] = vel
+                standing[j] = np.linalg.norm(vel) < self.cfg.llc.commands.standing_speed
 
     def _llc_step(self, llc_actions: np.ndarray):
         """One LLC step of every env on its prepared reference; the smoothness penalty joins
@@ -175,17 +204,18 @@ class SystemEnv(gym.Env):
         self.z[rows] = self.latent(self.hlc_policy({k: v[rows] for k, v in obs.items()}))
 
     def reset_env(self, j: int, seed: int | None = None, options: dict | None = None):
-        """A new episode in env ``j`` (options: ``trajectory``, a :class:`RationalBezier`, and
-        ``velocity``, the base velocity command); returns env ``j``'s observation and info."""
+        """A new episode in env ``j``; returns env ``j``'s observation and info. Options:
+        ``trajectory`` (a :class:`RationalBezier`, or anything with ``pose(t)``) or
+        ``trajectories`` (``[(t0, traj0), (t1, traj1), ...]``: introduced one after another, a
+        :class:`TrajectorySequence`), else a random Bézier curve; ``velocity`` (the base velocity
+        command, held) or ``velocity_schedule`` (a :class:`VelocitySchedule`, asked every LLC
+        step), else a random command, held."""
         rng = env_generator(self.rngs, j, seed)
         options = options or {}
-        self.trajs[j] = traj = options.get("trajectory") or sample_trajectory(
-            self.knf.chain, self.robot, rng, self.cfg.llc.episode_s, self.cfg.bezier_weights
-        )
-        vel = options.get("velocity")
-        vel = sample_velocity(rng, self.cfg.llc) if vel is None else np.asarray(vel, dtype=float)
+        self.trajs[j] = traj = self._episode_trajectory(rng, options)
+        vel = self._episode_velocity(rng, j, options)
         pose0 = traj.pose(0.0)
-        ref0 = self.decode(np.zeros(self.knf.latent_dim), pose0)
+        ref0 = self.initial_reference(pose0)
         standing = bool(np.linalg.norm(vel) < self.cfg.llc.commands.standing_speed)
         cmd = Commands(
             vel=vel,
@@ -205,6 +235,25 @@ class SystemEnv(gym.Env):
             self._choose_latents(rows, self.llc.observation_batch())
         self._prepare(rows)
         return {k: v[j] for k, v in self.llc.observation_batch().items()}, info
+
+    def _episode_trajectory(self, rng: np.random.Generator, options: dict) -> PoseTrajectory:
+        if options.get("trajectories") is not None:
+            if options.get("trajectory") is not None:
+                raise ValueError("SystemEnv.reset: give either the 'trajectory' or the 'trajectories' option")
+            return TrajectorySequence.of(options["trajectories"])
+        return options.get("trajectory") or sample_trajectory(
+            self.chain, self.robot, rng, self.cfg.llc.episode_s, self.cfg.bezier_weights
+        )
+
+    def _episode_velocity(self, rng: np.random.Generator, j: int, options: dict) -> np.ndarray:
+        """The velocity command at the episode's start; keeps env ``j``'s schedule (or None)."""
+        self.schedules[j] = schedule = options.get("velocity_schedule")
+        vel = options.get("velocity")
+        if schedule is not None:
+            if vel is not None:
+                raise ValueError("SystemEnv.reset: give either the 'velocity' or the 'velocity_schedule' option")
+            return np.asarray(schedule.velocity(0.0), dtype=float)
+        return sample_velocity(rng, self.cfg.llc) if vel is None else np.asarray(vel, dtype=float)
 
     def step_batch(self, actions: np.ndarray | None):
         """:meth:`step` for every env at once: batched observations, rewards, terminated,
@@ -257,21 +306,29 @@ class SystemEnv(gym.Env):
             infos[j]["hlc_episode"] = self.episode_summary(j, infos[j]["llc_episode"])
 
     # ---- metrics ----------------------------------------------------------------------
+    ALL_STEP_ERRORS = ("ee_pos", "ee_ori", "vel_xy", "yaw_rate")  # averaged over every step: errors_all
+
     def _record_errors(self) -> None:
-        """EE position and orientation errors of every env, summed after the settling time."""
+        """Every env's EE position and orientation errors summed after the settling time
+        (``err_sum[:, :2]``), and the four errors of :attr:`ALL_STEP_ERRORS` summed over every
+        step from the start (``err_sum[:, 2:]``): what scores an episode that falls before the
+        settling time ends (docs/evaluate.md)."""
         c = self.llc.context
         settled = self.llc.steps > self.llc.settle_steps
-        if settled.any():
-            errs = np.stack(
-                (position_error(c.ee_pos_h, c.cmd.ee_pos), orientation_error(c.ee_rot_h, c.cmd.ee_rot)), axis=-1
-            )
-            self.err_sum += np.where(settled[:, None], errs, 0.0)
-            self.err_n += settled
+        ee = np.stack((position_error(c.ee_pos_h, c.cmd.ee_pos), orientation_error(c.ee_rot_h, c.cmd.ee_rot)), axis=-1)
+        vel = np.stack(
+            (planar_velocity_error(c.lin_vel_h, c.cmd.vel), yaw_rate_error(c.ang_vel_h[:, 2], c.cmd.vel[:, 2])), axis=-1
+        )
+        self.err_sum[:, :2] += np.where(settled[:, None], ee, 0.0)
+        self.err_sum[:, 2:] += np.concatenate((ee, vel), axis=-1)
+        self.err_n += settled
 
     def episode_summary(self, j: int, llc_episode: dict) -> dict:
-        n = self.err_n[j]
-        pos, ori = (self.err_sum[j] / n).tolist() if n else (float("nan"), float("nan"))
-        return {**llc_episode, "errors": {"ee_pos": pos, "ee_ori": ori, **llc_episode["errors"]}}
+        """``errors``: after settling (NaN if the episode ended before); ``errors_all``: over every step."""
+        n, steps = self.err_n[j], max(int(llc_episode["length"]), 1)
+        pos, ori = (self.err_sum[j, :2] / n).tolist() if n else (float("nan"), float("nan"))
+        whole = dict(zip(self.ALL_STEP_ERRORS, (self.err_sum[j, 2:] / steps).tolist()))
+        return {**llc_episode, "errors": {"ee_pos": pos, "ee_ori": ori, **llc_episode["errors"]}, "errors_all": whole}
 
     def set_curriculum(self, factor: float) -> None:
         """HLC training keeps the LLC's curriculum at 1 (Sec. III-D.2); accepted for the trainer."""
