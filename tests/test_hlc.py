@@ -224,6 +224,29 @@ def test_render_hlc_draws_the_whole_system(pipeline, tmp_path):
         render_hlc(hlc.id, ArtifactStore(root), str(SPEC.path), tmp_path / "h.avi", 0.2, 10, 0)
 
 
+def test_ablation_finetunes_only_the_llc_for_pakes_llc_budget(pipeline):
+    """The (−)HLC ablation (paper Sec. IV-B): stage 3 without an HLC, its LLC fine-tuned for the
+    LLC budget PAKE's LLC gets, an artifact of its own."""
+    root, knf, llc, hlc = pipeline
+    art = train_hlc.run(opts(root, "ablation=true", "phases=2"), knf.id, llc.id)
+    assert not (art.path / "hlc").exists()  # no HLC was trained
+    assert {f.name for f in (art.path / "llc").iterdir()} == {
+        "policy.safetensors",
+        "policy.json",
+        "training.safetensors",
+    }
+    assert json.loads((art.path / train_hlc.STATE_FILE).read_text())["done"] == ["0:llc", "1:llc"]
+    cfg = train_hlc.resolve_config(train_hlc.HLCTrainConfig, train_hlc.PROFILES, opts(root, "phases=2"))
+    assert art.manifest["metrics"]["env_steps"] == 2 * cfg.llc_steps  # PAKE's LLC budget, no HLC steps
+    assert art.config["ablation"] is True and not art.verify() and art.id != hlc.id
+
+
+def test_paper_profile_spends_the_papers_stage_3_budget():
+    cfg = train_hlc.HLCTrainConfig(phases=20, hlc_steps=17_500_000, llc_steps=15_000_000)
+    assert train_hlc.PROFILES["paper"] == {"phases": 20, "hlc_steps": 17_500_000, "llc_steps": 15_000_000}
+    assert train_hlc.simulation_steps(cfg) == 1_000_000_000  # ≈ 1 B (Sec. IV-A)
+
+
 def test_a_half_phase_killed_midway_continues_from_its_checkpoint(pipeline, tmp_path, monkeypatch):
     """A half-phase interrupted after some PPO iterations goes on from its last checkpoint (not
     from its start), the checkpoint names its half-phase, and the curve keeps no row past it."""
