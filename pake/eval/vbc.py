@@ -14,8 +14,7 @@ VBC is driven, scored and summarised exactly as PAKE is.
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -26,20 +25,12 @@ from pake.kinematics.rotations import quat_to_matrix
 from pake.rl.frozen import FrozenPolicy
 from pake.robot import RobotSpec
 
+if TYPE_CHECKING:  # the registry imports this module
+    from pake.eval.methods import MethodInputs
+
 # DLS steps per policy step, each from where the last one left the joints; the first from the
 # measured ones. VBC takes one per control step (Liu et al. 2024): a tracking law, not a solver.
 IK_ITERATIONS_PER_STEP = 1
-
-
-class VbcInputs(Protocol):
-    """What :func:`build_vbc` reads: the robot, the system env config and the llc artifact."""
-
-    @property
-    def spec(self) -> RobotSpec: ...
-    @property
-    def env(self) -> HLCEnvConfig: ...
-    @property
-    def artifact(self) -> Path: ...
 
 
 class VbcEnv(SystemEnv):
@@ -77,6 +68,6 @@ class VbcEnv(SystemEnv):
         return np.concatenate((np.broadcast_to(self.torso, (len(rows), N_TORSO)), arm), axis=-1)
 
 
-def build_vbc(inputs: VbcInputs, num_envs: int = 1) -> VbcEnv:
+def build_vbc(inputs: MethodInputs, num_envs: int = 1) -> VbcEnv:
     """The VBC env of ``num_envs`` robots, its legs driven by the LLC in ``inputs.artifact``."""
     return VbcEnv(inputs.spec, inputs.env, FrozenPolicy.load(inputs.artifact), num_envs=num_envs)

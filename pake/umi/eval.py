@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -25,22 +25,14 @@ from pake.rl.frozen import FrozenPolicy
 from pake.robot import RobotSpec
 from pake.umi.env import EPISODE_KEY, UmiEnv, UmiEnvConfig
 
+if TYPE_CHECKING:  # the registry imports this module
+    from pake.eval.methods import MethodInputs
+
 SYSTEM_EPISODE_KEY = "hlc_episode"  # what pake evaluate reads (the system env's key)
 NO_COMMAND_ERRORS = ("vel_xy", "yaw_rate")  # UMI has no velocity command: NaN, n/a in the tables
 # The llc settings that define an evaluation episode (stages/evaluate.py's EPISODE_SETTINGS
 # without the velocity command ranges, which UMI has no use for).
 EPISODE_FIELDS = ("world", "terminations", "randomization", "init_joint_noise", "episode_s", "settle_s")
-
-
-class UmiInputs(Protocol):
-    """What :func:`build_umi` reads: the robot, the evaluation's env config, the umi artifact."""
-
-    @property
-    def spec(self) -> RobotSpec: ...
-    @property
-    def env(self) -> HLCEnvConfig: ...
-    @property
-    def artifact(self) -> Path: ...
 
 
 class UmiPolicyEnv(UmiEnv):
@@ -82,7 +74,7 @@ def episode_env(cfg: UmiEnvConfig, reference: HLCEnvConfig | None = None) -> HLC
     return dataclasses.replace(base, llc=llc)
 
 
-def build_umi(inputs: UmiInputs, num_envs: int = 1) -> UmiPolicyEnv:
+def build_umi(inputs: MethodInputs, num_envs: int = 1) -> UmiPolicyEnv:
     """The UMI env of ``num_envs`` robots on the evaluation's episodes, driven by the policy of
     the umi artifact ``inputs.artifact``."""
     cfg = with_episodes(artifact_env(inputs.artifact), inputs.env.llc)
