@@ -4,6 +4,7 @@
 #
 #   make all                  # whole pipeline at PROFILE=local (creates .venv on first use)
 #   make all PROFILE=smoke    # minutes; what CI runs
+#   make reproduce            # every stage retrained from scratch (artifacts/reproduce), nothing shipped used
 #   make test                 # unit and integration tests (slow ones excluded)
 #   make lint                 # ruff (style, imports, complexity ≤ 15), formatting, mypy on pake/
 
@@ -24,10 +25,19 @@ STAMPS := $(subst $(space),\$(space),$(STAMP_DIR))
 ROBOT := $(wildcard robot_description/*.toml robot_description/*.urdf)
 CORE := $(shell find pake pake_cli stages -name '*.py' 2>/dev/null)
 STAGE := --profile $(PROFILE) --artifacts-dir "$(ARTIFACTS)"
+# The trained stages also take SHIPPED: empty uses what artifacts/pretrained/ ships (by id),
+# --no-shipped (make reproduce) trains every stage itself.
+SHIPPED ?=
+TRAIN := $(STAGE) $(SHIPPED)
+REPRODUCE_ARTIFACTS ?= artifacts/reproduce
 
-.PHONY: all dataset knf llc hlc hlc-small ablation umi case-study report test test-slow test-numpy-floor lint bench venv clean-venv
+.PHONY: all reproduce dataset knf llc hlc hlc-small ablation umi case-study report test test-slow test-numpy-floor lint bench venv clean-venv
 
 all: report case-study
+
+# The same DAG in its own artifact root, every trained stage from scratch (hours: see README.md).
+reproduce:
+	$(MAKE) all ARTIFACTS="$(REPRODUCE_ARTIFACTS)" SHIPPED=--no-shipped
 
 venv: $(BIN)/.installed
 
@@ -47,35 +57,35 @@ $(STAMPS)/dataset: $(BIN)/.installed $(ROBOT) $(CORE)
 # the same id counts as built; --resume continues a shipped or earlier shorter run of the config.
 knf: $(STAMPS)/knf
 $(STAMPS)/knf: $(STAMPS)/dataset $(CORE)
-	$(PAKE) train-knf $(STAGE) --dataset "$$(cat "$(STAMP_DIR)/dataset")" --resume --stamp "$@"
+	$(PAKE) train-knf $(TRAIN) --dataset "$$(cat "$(STAMP_DIR)/dataset")" --resume --stamp "$@"
 
 # The LLC trains for hours at the local profile, in legs (LEGS in stages/train_llc.py);
 # --resume continues an interrupted run, shipped legs count as built.
 llc: $(STAMPS)/llc
 $(STAMPS)/llc: $(BIN)/.installed $(ROBOT) $(CORE)
-	$(PAKE) train-llc $(STAGE) --resume --stamp "$@"
+	$(PAKE) train-llc $(TRAIN) --resume --stamp "$@"
 
 hlc: $(STAMPS)/hlc
 $(STAMPS)/hlc: $(STAMPS)/knf $(STAMPS)/llc $(CORE)
-	$(PAKE) train-hlc $(STAGE) --knf "$$(cat "$(STAMP_DIR)/knf")" --llc "$$(cat "$(STAMP_DIR)/llc")" --resume \
+	$(PAKE) train-hlc $(TRAIN) --knf "$$(cat "$(STAMP_DIR)/knf")" --llc "$$(cat "$(STAMP_DIR)/llc")" --resume \
 		--stamp "$@"
 
 # HLC-small: the same stage 3 with the smaller HLC network (docs/hlc.md).
 hlc-small: $(STAMPS)/hlc-small
 $(STAMPS)/hlc-small: $(STAMPS)/knf $(STAMPS)/llc $(CORE)
-	$(PAKE) train-hlc $(STAGE) --knf "$$(cat "$(STAMP_DIR)/knf")" --llc "$$(cat "$(STAMP_DIR)/llc")" --set size=small \
+	$(PAKE) train-hlc $(TRAIN) --knf "$$(cat "$(STAMP_DIR)/knf")" --llc "$$(cat "$(STAMP_DIR)/llc")" --set size=small \
 		--stamp "$@"
 
 # The (−)HLC ablation: stage 3 without an HLC, the LLC fine-tuned at z = 0 for PAKE's LLC budget.
 ablation: $(STAMPS)/ablation
 $(STAMPS)/ablation: $(STAMPS)/knf $(STAMPS)/llc $(CORE)
-	$(PAKE) train-hlc $(STAGE) --knf "$$(cat "$(STAMP_DIR)/knf")" --llc "$$(cat "$(STAMP_DIR)/llc")" --set ablation=true \
+	$(PAKE) train-hlc $(TRAIN) --knf "$$(cat "$(STAMP_DIR)/knf")" --llc "$$(cat "$(STAMP_DIR)/llc")" --set ablation=true \
 		--stamp "$@"
 
 # The Umi-on-Legs baseline's end-to-end policy (docs/baselines.md); hours at the local profile.
 umi: $(STAMPS)/umi
 $(STAMPS)/umi: $(BIN)/.installed $(ROBOT) $(CORE)
-	$(PAKE) train-umi $(STAGE) --stamp "$@"
+	$(PAKE) train-umi $(TRAIN) --stamp "$@"
 
 # Table I with paired differences, Table II, violins, Fig. 5 and report.md (kind "report"), every
 # method on the same episodes; VBC runs the pretrained LLC's legs with a DLS arm.

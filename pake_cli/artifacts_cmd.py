@@ -1,8 +1,9 @@
-"""``pake artifacts list | show | verify``."""
+"""``pake artifacts list | show | verify | ship``."""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
@@ -13,7 +14,7 @@ from pake.errors import PakeError
 from pake_cli import options as o
 from pake_cli.app import app, err, out
 
-artifacts_app = typer.Typer(help="List, show and verify artifacts.", no_args_is_help=True)
+artifacts_app = typer.Typer(help="List, show, verify and ship artifacts.", no_args_is_help=True)
 app.add_typer(artifacts_app, name="artifacts")
 
 
@@ -111,3 +112,32 @@ def artifacts_verify(
         out.print(f"no artifacts under {store.root}")
     if bad:  # the one error line names what failed, so `... 2>&1 | tail -1` is enough to act on
         raise PakeError(f"{len(bad)} of {total} artifacts failed verification: {', '.join(bad)}")
+
+
+@artifacts_app.command("ship")
+def artifacts_ship(
+    ref: Annotated[str, typer.Argument(help="Artifact id, kind/id or path.")],
+    to: Annotated[
+        Path, typer.Option("--to", help="New directory to copy it into, e.g. artifacts/pretrained/hlc-local.")
+    ],
+    with_training: Annotated[
+        bool,
+        typer.Option(
+            "--with-training",
+            help="Keep the policies' training state (training.safetensors: critic, optimiser), for an "
+            "artifact that someone will continue training; left out by default.",
+        ),
+    ] = False,
+    artifacts_dir: o.ArtifactsDir = None,
+) -> None:
+    """Copy a finished artifact for shipping: its manifest and files, checked in full before and
+    after; the policies' training state, an optional part, is left out unless --with-training.
+    Stages then install it by its id (docs/artifacts.md#shipped-artifacts)."""
+    from pake.artifacts import ArtifactStore
+    from pake.artifacts.store import Artifact, read_manifest, ship
+
+    store = ArtifactStore(o.artifacts_root(artifacts_dir))
+    path = store.resolve(ref)
+    copied = ship(Artifact(path, read_manifest(path)), to, with_training)
+    size = sum(f.stat().st_size for f in copied.path.rglob("*") if f.is_file())
+    out.print(f"shipped {copied.kind}/{copied.id} to {copied.path} ({size / 2**20:.1f} MiB)", soft_wrap=True)

@@ -20,6 +20,7 @@ def train_hlc(
     seed: o.Seed = None,
     set_: o.Set = None,
     force: o.Force = False,
+    no_shipped: o.NoShipped = False,
     stamp: o.Stamp = None,
     resume: Annotated[
         bool,
@@ -36,7 +37,7 @@ def train_hlc(
     from stages import train_hlc as stage
 
     o.check_stamp(stamp)
-    art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), knf, llc, resume=resume)
+    art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force, no_shipped), knf, llc, resume=resume)
     o.write_stamp(stamp, art.id)
 
 
@@ -58,6 +59,14 @@ def evaluate_system(
             "--method PAKE=local-… --method '(-)HLC=local-…'. The first is the reference of the paired differences.",
         ),
     ] = None,
+    knf: Annotated[
+        Optional[str],
+        typer.Option(
+            "--knf",
+            help="KNF artifact id or path for a method whose artifact records none: 'LLC at z=0' "
+            "(a pretrained LLC tracking the KNF's z = 0 references, before stage 3).",
+        ),
+    ] = None,
     profile: o.Profile = "local",
     artifacts_dir: o.ArtifactsDir = None,
     seed: o.Seed = None,
@@ -69,14 +78,16 @@ def evaluate_system(
     """The paper's evaluation (Sec. IV-B): Table I with paired differences, Table II (feasible
     workspace), violin plots, Fig. 5, report.md.
 
-    Every method sees the same fixed EE targets and velocity commands under one seed. Methods:
-    PAKE, HLC-small (hlc artifacts with an HLC), (-)HLC (an hlc artifact trained with ablation=true),
-    (-)HLC on PAKE's LLC (z = 0 on a PAKE artifact's fine-tuned LLC).
+    Every method sees the same EE targets and velocity commands under one seed: fixed targets
+    (Table I's protocol), or moving ones with --set targets=bezier. Methods: PAKE, HLC-small (hlc
+    artifacts with an HLC), (-)HLC (an hlc artifact trained with ablation=true), (-)HLC on PAKE's
+    LLC (z = 0 on a PAKE artifact's fine-tuned LLC), LLC at z=0 (an llc artifact, with --knf),
+    VBC (an llc artifact), Umi-on-Legs (a umi artifact).
     """
     from stages import evaluate as stage
 
     o.check_stamp(stamp)
-    art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), hlc, method)
+    art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), hlc, method, knf)
     o.write_stamp(stamp, art.id)
     if as_json:
         print(json.dumps(art.metrics["table"]))

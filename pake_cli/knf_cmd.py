@@ -23,6 +23,7 @@ def train_knf(
     seed: o.Seed = None,
     set_: o.Set = None,
     force: o.Force = False,
+    no_shipped: o.NoShipped = False,
     stamp: o.Stamp = None,
     resume: Annotated[
         bool,
@@ -53,7 +54,12 @@ def train_knf(
         raise PakeError(f"--threads {threads}: expected at least 1 torch thread")
     o.check_stamp(stamp)
     art = stage.run(
-        o.stage_options(profile, artifacts_dir, seed, set_, force), dataset, resume, resume_from, threads, device
+        o.stage_options(profile, artifacts_dir, seed, set_, force, no_shipped),
+        dataset,
+        resume,
+        resume_from,
+        threads,
+        device,
     )
     o.write_stamp(stamp, art.id)
 

@@ -21,6 +21,7 @@ def train_llc(
     seed: o.Seed = None,
     set_: o.Set = None,
     force: o.Force = False,
+    no_shipped: o.NoShipped = False,
     stamp: o.Stamp = None,
     resume: Annotated[
         bool,
@@ -54,7 +55,9 @@ def train_llc(
     from stages import train_llc as stage
 
     o.check_stamp(stamp)
-    art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force), resume=resume, init_from=init_from)
+    art = stage.run(
+        o.stage_options(profile, artifacts_dir, seed, set_, force, no_shipped), resume=resume, init_from=init_from
+    )
     o.write_stamp(stamp, art.id)
 
 

@@ -31,6 +31,14 @@ Set = Annotated[
     typer.Option("--set", help="Override a config value, e.g. --set n_pairs=1000000 (repeatable; part of the id)."),
 ]
 Force = Annotated[bool, typer.Option("--force", help="Rebuild even if an up-to-date artifact exists.")]
+NoShipped = Annotated[
+    bool,
+    typer.Option(
+        "--no-shipped",
+        help="Train from scratch: ignore the artifacts and partial runs shipped in artifacts/pretrained/ "
+        "(what make reproduce passes).",
+    ),
+]
 Stamp = Annotated[
     Optional[Path], typer.Option("--stamp", help="Write the resulting artifact id to this file (for make).")
 ]
@@ -41,7 +49,7 @@ def artifacts_root(path: Optional[Path]) -> Path:
 
 
 def stage_options(
-    profile: str, artifacts_dir: Optional[Path], seed: Optional[int], overrides, force: bool
+    profile: str, artifacts_dir: Optional[Path], seed: Optional[int], overrides, force: bool, no_shipped: bool = False
 ) -> StageOptions:
     return StageOptions(
         profile=profile,
@@ -49,6 +57,7 @@ def stage_options(
         seed=seed,
         overrides=list(overrides or []),
         force=force,
+        shipped=not no_shipped,
     )
 
 

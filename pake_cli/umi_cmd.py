@@ -13,6 +13,7 @@ def train_umi(
     seed: o.Seed = None,
     set_: o.Set = None,
     force: o.Force = False,
+    no_shipped: o.NoShipped = False,
     stamp: o.Stamp = None,
 ) -> None:
     """Train the Umi-on-Legs baseline: one PPO policy on all 18 joints (legs and arm) tracking EE
@@ -26,5 +27,5 @@ def train_umi(
     from stages import train_umi as stage
 
     o.check_stamp(stamp)
-    art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force))
+    art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force, no_shipped))
     o.write_stamp(stamp, art.id)

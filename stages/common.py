@@ -17,7 +17,7 @@ from rich.table import Table
 
 from pake.artifacts import Artifact, ArtifactBuilder, ArtifactStore, artifact_id
 from pake.artifacts.atomic import swap_dir
-from pake.artifacts.store import MANIFEST, read_manifest
+from pake.artifacts.store import MANIFEST
 from pake.config import check_seed, id_dict, resolve, to_dict
 from pake.errors import PakeError
 from pake.robot import RobotSpec, load_spec
@@ -35,6 +35,7 @@ class StageOptions:
     seed: int | None = None
     overrides: list[str] = field(default_factory=list)
     force: bool = False
+    shipped: bool = True  # use artifacts shipped in pretrained/ (False: --no-shipped, make reproduce)
     console: Console = field(default_factory=lambda: Console(stderr=True))
 
 
@@ -163,39 +164,34 @@ class StageRun:
     def shipped(self) -> Artifact | None:
         """A finished artifact of this very id shipped in ``pretrained/`` (any directory name,
         e.g. ``pretrained/llc-local``), installed into the store so that later stages find it by
-        id; ``--force`` ignores it. Checked in full (hashes) before it is installed."""
-        if self.opts.force:
+        id; ``--force`` and ``--no-shipped`` ignore it. Checked in full (hashes) before it is installed."""
+        if self.opts.force or not self.opts.shipped:
             return None
-        for d in pretrained_dirs(self.store):
-            for manifest in sorted(d.glob(f"*/{MANIFEST}")):
-                try:
-                    head = read_manifest(manifest.parent)
-                except PakeError:
-                    continue
-                if head.get("kind") != self.kind or head.get("id") != self.id:
-                    continue
-                # Checked where it is (a damaged one names its shipped path), then the copy in full:
-                # what is installed is what was verified.
-                self.store.check(manifest.parent, self.kind, self.robot_hash, deep=False)
-                dest = self.store.path(self.kind, self.id)
-                tmp = dest.parent / f".install-{self.id}"
-                shutil.rmtree(tmp, ignore_errors=True)
-                shutil.copytree(manifest.parent, tmp, symlinks=True)
-                try:
-                    self.store.check(tmp, self.kind, self.robot_hash, deep=True)
-                except PakeError as exc:
-                    shutil.rmtree(tmp, ignore_errors=True)
-                    raise PakeError(f"shipped {self.kind} {manifest.parent}: {exc}") from None
-                swap_dir(tmp, dest)
-                self.console.print(f"installed the shipped {self.kind} {self.id} from {manifest.parent}")
-                return self.store.check(dest, self.kind, self.robot_hash, deep=False)
-        return None
+        if (found := self.store.shipped(self.kind, self.id)) is None:
+            return None
+        # Checked where it is (a damaged one names its shipped path), then the copy in full:
+        # what is installed is what was verified.
+        self.store.check(found, self.kind, self.robot_hash, deep=False)
+        dest = self.store.path(self.kind, self.id)
+        tmp = dest.parent / f".install-{self.id}"
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(found, tmp, symlinks=True)
+        try:
+            self.store.check(tmp, self.kind, self.robot_hash, deep=True)
+        except PakeError as exc:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise PakeError(f"shipped {self.kind} {found}: {exc}") from None
+        swap_dir(tmp, dest)
+        self.console.print(f"installed the shipped {self.kind} {self.id} from {found}")
+        return self.store.check(dest, self.kind, self.robot_hash, deep=False)
 
     def shipped_partial(self) -> Path | None:
         """A partial run of this very id shipped with the repository (``pretrained/<kind>-partial-<id>``),
-        so a long training continues across machines and interruptions."""
+        so a long training continues across machines and interruptions; ``--no-shipped`` ignores it."""
+        if not self.opts.shipped:
+            return None
         name = f"{self.kind}-partial-{self.id}"
-        for root in pretrained_dirs(self.store):
+        for root in self.store.shipped_dirs():
             if (root / name).is_dir():
                 return root / name
         return None
@@ -214,29 +210,6 @@ def shown(path: Path, store: ArtifactStore) -> str:
         except ValueError:
             continue
     return path.name
-
-
-def pretrained_dirs(store: ArtifactStore) -> list[Path]:
-    """Where shipped artifacts live: ``<artifacts>/pretrained`` and the repository's ``artifacts/pretrained``."""
-    dirs = [store.root / "pretrained", REPO_ROOT / "artifacts" / "pretrained"]
-    return list(dict.fromkeys(d.resolve() for d in dirs if d.is_dir()))
-
-
-def find_artifact(store: ArtifactStore, ref: str, kind: str, robot_hash: str | None = None) -> Artifact:
-    """An artifact by id or path in the store, else a shipped one of that id in ``pretrained/``
-    (any directory name); refused (one line) as :meth:`ArtifactStore.load` refuses it."""
-    try:
-        return store.load(ref, kind, robot_hash=robot_hash)
-    except PakeError:
-        for d in pretrained_dirs(store):
-            for manifest in sorted(d.glob(f"*/{MANIFEST}")):
-                try:
-                    head = read_manifest(manifest.parent)
-                except PakeError:
-                    continue
-                if head.get("kind") == kind and head.get("id") == ref:
-                    return store.check(manifest.parent, kind, robot_hash)
-        raise
 
 
 def summary_table(title: str, rows: dict[str, Any]) -> Table:

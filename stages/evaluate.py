@@ -1,8 +1,9 @@
 """``pake evaluate``: the paper's evaluation protocol (Sec. IV-B), one ``report`` artifact.
 
-M episodes, each with a fixed EE target (FK of a uniform random partial reference) and a fixed
-velocity command (uniform over the maximum ranges); the same targets and commands for every
-method under one seed. The methods (``--method NAME=ARTIFACT``, registry in pake/eval/methods.py)
+M episodes, each with a fixed EE target (FK of a uniform random partial reference; or, with
+``--set targets=bezier``, a moving target on a random rational Bézier curve as in HLC training)
+and a fixed velocity command (uniform over the maximum ranges); the same targets and commands for
+every method under one seed. The methods (``--method NAME=ARTIFACT``, registry in pake/eval/methods.py)
 are compared on these identical episodes: the first is the reference of the paired differences.
 Errors per docs/design.md (episode means after the settling time; every episode counts, see
 docs/evaluate.md). Outputs Table I (Markdown, CSV, JSON) with fall and success rates and the
@@ -40,7 +41,7 @@ from pake.eval.metrics import (
     succeeded,
     summarize,
 )
-from pake.hlc.bezier import RationalBezier, uniform_references
+from pake.hlc.bezier import RationalBezier, sample_trajectory, uniform_references
 from pake.hlc.env import HLCEnvConfig, sample_velocity
 from pake.kinematics import PartialChain
 from pake.kinematics.link_frames import link_pose
@@ -72,6 +73,12 @@ EPISODE_SETTINGS = (
     "llc.commands.wz",
     "llc.commands.standing_speed",
 )
+TARGETS = ("fixed", "bezier")  # Table I's fixed EE targets (Sec. IV-B), or training's moving ones (Sec. III-D)
+TARGET_WORDS = {"fixed": "fixed EE targets", "bezier": "moving EE targets (random rational Bézier curves)"}
+MOVING_NOTE = (
+    "\nTable II and Fig. 5 place each episode's error at its one target: with moving targets there is none, "
+    "so they are left out (evaluate with the default targets=fixed for them).\n"
+)
 COLOUR_PERCENTILE = 95  # Fig. 5's colour scale ends here (of all methods' errors), larger ones saturate
 
 
@@ -84,6 +91,7 @@ class EvaluateConfig:
     settle_s: float = 2.0  # Sec. IV-C
     workers: int = 2
     lockstep: int = 16  # episodes a worker steps together (batched KNF decodes and inference)
+    targets: str = "fixed"  # one of TARGETS: "bezier" has no Table II or Fig. 5 (no one target per episode)
     methods: tuple[str, ...] = SHORTHAND  # registry names; the first is the paired differences' reference
     # The report input each method runs, by position ("hlc", "hlc2", "llc", ...; set by --method):
     # empty means that every method runs the "hlc" input (--hlc).
@@ -103,6 +111,8 @@ class EvaluateConfig:
         ranges.between("settle_s", self.settle_s, 0.0, self.episode_s, high_open=True)
         ranges.at_least("workers", self.workers, 1)
         ranges.at_least("lockstep", self.lockstep, 1)
+        if self.targets not in TARGETS:
+            raise PakeError(f"targets={self.targets!r}: expected one of {list(TARGETS)}")
 
 
 PROFILES = {"smoke": {"episodes": 4, "episode_s": 1.0, "settle_s": 0.3}, "local": {}, "paper": {"episodes": 4000}}
@@ -125,7 +135,7 @@ def parse_methods(flags: Sequence[str]) -> list[tuple[str, str]]:
     registered method once."""
     pairs: list[tuple[str, str]] = []
     for flag in flags:
-        name, eq, ref = flag.partition("=")
+        name, eq, ref = _split_method(flag)
         if not eq or not name or not ref:
             raise PakeError(f"--method {flag}: expected NAME=ARTIFACT, e.g. --method PAKE=local-0123456789")
         if name not in METHODS:
@@ -134,6 +144,15 @@ def parse_methods(flags: Sequence[str]) -> list[tuple[str, str]]:
             raise PakeError(f"--method {flag}: method {name!r} given twice (each method is one row)")
         pairs.append((name, ref))
     return pairs
+
+
+def _split_method(flag: str) -> tuple[str, str, str]:
+    """NAME, "=", ARTIFACT at the first "=" that leaves a registered name on the left (a name may
+    hold one itself: ``LLC at z=0``); else at the first "=", for the error message."""
+    for i, c in enumerate(flag):
+        if c == "=" and flag[:i] in METHODS:
+            return flag[:i], "=", flag[i + 1 :]
+    return flag.partition("=")
 
 
 def _prefixed(flag: str, fn, *args):
@@ -180,8 +199,26 @@ def check_same_episodes(entries: list[Entry]) -> None:
             )
 
 
-def load_entries(store: ArtifactStore, spec: RobotSpec, cfg: EvaluateConfig, pairs, flags) -> list[Entry]:
+def _method_knf(store: ArtifactStore, spec: RobotSpec, method, art: Artifact, flag: str, knf_ref: str | None):
+    """The KNF a method decodes with: its artifact's own input, the --knf artifact, or none."""
+    if method.knf == "input":
+        return _prefixed(flag, store.load_input, art, "knf", "knf", spec.kinematic_hash)
+    if method.knf == "none":
+        return None
+    if knf_ref is None:
+        raise PakeError(
+            f"{flag}: {method.name} runs an {art.kind} artifact, which records no KNF; give one with --knf ID"
+        )
+    return _prefixed(f"--knf {knf_ref}", store.load, knf_ref, "knf", spec.kinematic_hash)
+
+
+def load_entries(
+    store: ArtifactStore, spec: RobotSpec, cfg: EvaluateConfig, pairs, flags, knf_ref: str | None = None
+) -> list[Entry]:
     """Each method's artifact (of the kind it runs, one it accepts), its KNF and its env."""
+    if knf_ref is not None and not any(METHODS[name].knf == "flag" for name, _ in pairs):
+        uses = [m.name for m in METHODS.values() if m.knf == "flag"]
+        raise PakeError(f"--knf {knf_ref}: no evaluated method takes a KNF from --knf (only {uses} do)")
     entries: list[Entry] = []
     for (name, ref), flag in zip(pairs, flags):
         method = METHODS[name]
@@ -190,7 +227,7 @@ def load_entries(store: ArtifactStore, spec: RobotSpec, cfg: EvaluateConfig, pai
         art = _prefixed(flag, store.load, ref, method.kind, spec.hash)
         if (why := method.check(art.config)) is not None:
             raise PakeError(f"{flag}: artifact {art.path} {why}; {name} cannot run it")
-        knf = _prefixed(flag, store.load_input, art, "knf", "knf", spec.kinematic_hash) if method.needs_knf else None
+        knf = _method_knf(store, spec, method, art, flag, knf_ref)
         env = _method_env(art, entries[0].env if entries else None, cfg)
         entries.append(Entry(name, flag, art, knf, env))
     check_same_episodes(entries)
@@ -246,13 +283,18 @@ def episode_specs(cfg: EvaluateConfig, spec, env: HLCEnvConfig) -> list[dict]:
     out = []
     for i in range(cfg.episodes):
         p, q = poses[i, :3], poses[i, 3:]
+        traj, target = RationalBezier(np.tile(p, (4, 1)), np.ones(4), q, q, cfg.episode_s), poses[i]
+        if cfg.targets == "bezier":  # its own stream: the velocity commands stay those of fixed targets
+            curve_rng = np.random.default_rng((cfg.seed, i))
+            traj = sample_trajectory(chain, spec, curve_rng, cfg.episode_s, env.bezier_weights)
+            target = traj.pose(cfg.settle_s)  # where the moving target is when scoring starts
         out.append(
             {
                 "index": i,
                 "seed": cfg.seed * 1_000_003 + i,
-                "target": poses[i],
+                "target": target,
                 "velocity": sample_velocity(rng, env.llc),
-                "trajectory": RationalBezier(np.tile(p, (4, 1)), np.ones(4), q, q, cfg.episode_s),
+                "trajectory": traj,
             }
         )
     return out
@@ -333,14 +375,20 @@ def nominal_feet(spec) -> np.ndarray:
 
 
 # ---- the stage ------------------------------------------------------------------------------------
-def run(opts: StageOptions, hlc_ref: str | None = None, method_flags: Sequence[str] | None = None) -> Artifact:
+def run(
+    opts: StageOptions,
+    hlc_ref: str | None = None,
+    method_flags: Sequence[str] | None = None,
+    knf_ref: str | None = None,
+) -> Artifact:
     """Evaluate the methods of ``--method NAME=ARTIFACT`` flags (``method_flags``), or those of
-    the config (default: PAKE and (−)HLC on PAKE's LLC) on the one artifact ``hlc_ref``."""
+    the config (default: PAKE and (−)HLC on PAKE's LLC) on the one artifact ``hlc_ref``;
+    ``knf_ref`` is the KNF of a method whose artifact records none (LLC at z=0)."""
     cfg: EvaluateConfig = resolve_config(EvaluateConfig, PROFILES, opts)
     pairs, flags = _resolve_methods(opts, cfg, hlc_ref, method_flags)
     spec = load_spec(cfg.robot)
     store = ArtifactStore(opts.artifacts_dir)
-    entries = load_entries(store, spec, cfg, pairs, flags)
+    entries = load_entries(store, spec, cfg, pairs, flags, knf_ref)
     inputs, cfg.artifacts = input_names(entries)
     cfg.validate()
     stage = StageRun(KIND, cfg, opts, inputs=inputs)
@@ -497,19 +545,19 @@ def write_outputs(
         w.writeheader()
         w.writerows(records)
     violin(records, list(table), root / "violin.png")
-    errors_3d(records, list(table), spec, root / "errors_3d.png")
+    if cfg.targets == "fixed":
+        errors_3d(records, list(table), spec, root / "errors_3d.png")
     (root / "report.md").write_text(report_text(table, cfg, profile))
 
 
 def report_text(table: dict, cfg: EvaluateConfig, profile: str) -> str:
-    first = next(iter(table.values()))
     early = ", ".join(f"{m} {row['fell_before_settling']}" for m, row in table.items())
     pmax, omax = WORKSPACE_THRESHOLDS[SUCCESS_THRESHOLD]
     paper_n = PROFILES["paper"].get("episodes", cfg.episodes)
     return (
         f"# Evaluation report\n\n{cfg.episodes} episodes per method (profile {profile}; the paper profile evaluates "
-        f"{paper_n}), seed {cfg.seed}, {cfg.episode_s:g} s each, the same EE targets and velocity commands for "
-        f"every method. Errors are averaged after {cfg.settle_s:g} s of settling (heading frame).\n\n"
+        f"{paper_n}), seed {cfg.seed}, {cfg.episode_s:g} s each, the same {TARGET_WORDS[cfg.targets]} and velocity "
+        f"commands for every method. Errors are averaged after {cfg.settle_s:g} s of settling (heading frame).\n\n"
         "Every episode enters every number. An episode that falls keeps its errors up to the fall; one that "
         f"falls before the settling time ends ({early}) is scored by its errors averaged over all its steps from "
         f"the start. A fall counts as a failure in the success rate (no fall, position < {pmax:g} m and "
@@ -520,8 +568,15 @@ def report_text(table: dict, cfg: EvaluateConfig, profile: str) -> str:
         f"{BOOTSTRAP_RESAMPLES:,} resamples, seed {cfg.seed}]; ≠ 0 marks an interval that excludes 0. "
         "Errors in their units, the success rate in percentage points (pp).\n\n"
         f"{paired_table(table)}\n\n"
-        "## Error distributions\n\n![violin plot](violin.png)\n\n"
-        "## Table II: feasible workspace [m³]\n\n"
+        "## Error distributions\n\n![violin plot](violin.png)\n"
+        + (_workspace_text(table) if cfg.targets == "fixed" else MOVING_NOTE)
+    )
+
+
+def _workspace_text(table: dict) -> str:
+    first = next(iter(table.values()))
+    return (
+        "\n## Table II: feasible workspace [m³]\n\n"
         "The volume of the convex hull of the targets whose episodes meet each threshold, less the part of that "
         "hull inside the torso box (at the nominal stance), and in parentheses its share of the hull of all "
         f"{first['episodes']} targets, {first['workspace_all_targets_m3']:.3f} m³ (torso subtracted alike). A hull's "

@@ -61,7 +61,7 @@ class HLCTrainConfig:
     env: HLCEnvConfig = field(default_factory=HLCEnvConfig)
     phases: int = 4
     hlc_steps: int = 2_000_000  # per phase
-    llc_steps: int = 1_000_000  # per phase
+    llc_steps: int = 1_000_000  # per phase; 0: the LLC is not fine-tuned (an HLC-only run, for comparing HLC designs)
     order: tuple[str, str] = ("llc", "hlc")  # which controller trains first in each phase
     # (−)HLC: stage 3 with no HLC, the LLC fine-tuned at z = 0 for the same budget (Sec. IV-B).
     ablation: bool = added_field(False)
@@ -82,10 +82,19 @@ class HLCTrainConfig:
             raise PakeError(f"order={list(self.order)}: expected 'hlc' and 'llc', once each")
         if self.phases <= 0:
             raise PakeError(f"phases={self.phases}: expected at least 1")
+        if self.hlc_steps < 1 or self.llc_steps < 0:
+            raise PakeError(f"hlc_steps={self.hlc_steps}, llc_steps={self.llc_steps}: expected ≥ 1 and ≥ 0")
+        if self.ablation and self.llc_steps == 0:
+            raise PakeError(
+                "llc_steps=0 with ablation=true: the (−)HLC run fine-tunes only the LLC, it would train nothing"
+            )
 
     def parts(self) -> tuple[str, ...]:
-        """The half-phases of each phase, in order: the (−)HLC ablation has no HLC ones."""
-        return ("llc",) if self.ablation else self.order
+        """The half-phases of each phase, in order: the (−)HLC ablation has no HLC ones, an
+        HLC-only run (llc_steps = 0) no LLC ones."""
+        if self.ablation:
+            return ("llc",)
+        return tuple(p for p in self.order if p == "hlc" or self.llc_steps > 0)
 
 
 _SMOKE_PPO = {"n_envs": 2, "n_workers": 0, "n_steps": 64, "batch_size": 64, "n_epochs": 2, "checkpoint_every": 1}

@@ -32,7 +32,7 @@ from pake.knf.normalize import Normalizer
 from pake.knf.train import load_checkpoint
 from pake.knf.trainer import KnfTrainer, TrainerHooks, build_flow
 from pake.robot import DEFAULT_SPEC, RobotSpec, load_spec
-from stages.common import StageOptions, StageRun, pretrained_dirs, resolve_config, summary_table
+from stages.common import StageOptions, StageRun, resolve_config, summary_table
 
 # build_flow lives with the trainer; pake/bench/knf.py takes it from here, with the config.
 __all__ = ["PROFILES", "FlowConfig", "KnfConfig", "build_flow", "check_dataset", "run"]
@@ -180,16 +180,15 @@ def _resume_source(ref: str, store: ArtifactStore, cfg_dict: dict, spec: RobotSp
 
 def find_pretrained(store: ArtifactStore, art_id: str) -> Artifact | None:
     """A shipped knf artifact with exactly this id (so ``make all`` does not retrain it)."""
-    for d in pretrained_dirs(store):
-        if (d / art_id / "manifest.json").is_file():
-            return ArtifactStore(d.parent).load(str(d / art_id), KIND)
-    return None
+    path = store.shipped(KIND, art_id)
+    return None if path is None else ArtifactStore(path.parent).load(str(path), KIND)
 
 
-def find_resumable(store: ArtifactStore, cfg_dict: dict, robot_hash: str) -> Artifact | None:
-    """The finished knf artifact with the most steps that this run can continue (``--resume``)."""
+def find_resumable(store: ArtifactStore, cfg_dict: dict, robot_hash: str, shipped: bool = True) -> Artifact | None:
+    """The finished knf artifact with the most steps that this run can continue (``--resume``),
+    in the store or (``shipped``) among the shipped ones."""
     best: tuple[int, Artifact] | None = None
-    for d in [store.root / KIND, *pretrained_dirs(store)]:
+    for d in [store.root / KIND, *(store.shipped_dirs() if shipped else [])]:
         for m in sorted(d.glob("*/manifest.json")) if d.is_dir() else []:
             try:
                 art = ArtifactStore(d.parent).load(str(m.parent), KIND, robot_hash=robot_hash, deep=False)
@@ -236,7 +235,10 @@ def _resume_state(
     if resume_from is None and not resume:
         return None
     ref = resume_from
-    if ref is None and (found := find_resumable(store, stage.config_dict, spec.kinematic_hash)) is not None:
+    if (
+        ref is None
+        and (found := find_resumable(store, stage.config_dict, spec.kinematic_hash, stage.opts.shipped)) is not None
+    ):
         ref = str(found.path)
     if ref is None:
         stage.log("--resume: no checkpoint or shorter knf artifact of this config; starting from scratch")
@@ -284,7 +286,7 @@ def run(
     spec = load_spec(cfg.robot)
     data_art, data = _open_dataset(store, dataset, spec, cfg)
     stage = StageRun(KIND, cfg, opts, inputs={"dataset": data_art})
-    done = stage.existing() or (None if opts.force else find_pretrained(store, stage.id))
+    done = stage.existing() or (None if opts.force or not opts.shipped else find_pretrained(store, stage.id))
     if done is not None:
         stage.console.print(f"[green]knf {stage.id} is up to date[/] ({done.path}); --force retrains it")
         return done

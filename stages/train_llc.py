@@ -31,7 +31,6 @@ from pake.robot import DEFAULT_SPEC, load_spec
 from stages.common import (
     StageOptions,
     StageRun,
-    find_artifact,
     note_other_robot,
     resolve_config,
     shown,
@@ -42,16 +41,20 @@ KIND = "llc"
 SUMMARY_FILE = "train_summary.json"  # written last: with the final policy, the run is finished
 
 
+def locomotion_ppo() -> PPOConfig:
+    """PPO of a 100 Hz whole-body policy (the LLC, Umi-on-Legs). Initial action std e^-0.5 ≈ 0.6
+    (× 0.25 rad action scale): e^-1 explored too little to leave the standing optimum. γ = 0.995:
+    a 2 s horizon at the paper's 100 Hz policy rate (legged_gym's 0.99 at 50 Hz); with 0.99 (1 s)
+    a topple foreseen more than a second ahead cost the policy almost nothing."""
+    return PPOConfig(log_std_init=-0.5, gamma=0.995)
+
+
 @dataclass
 class LLCTrainConfig:
     robot: str = DEFAULT_SPEC
     seed: int = 0
     env: LLCEnvConfig = field(default_factory=LLCEnvConfig)
-    # Initial action std e^-0.5 ≈ 0.6 (× 0.25 rad action scale): e^-1 explored too little to
-    # leave the standing optimum.
-    # γ = 0.995: a 2 s horizon at the paper's 100 Hz policy rate (legged_gym's 0.99 at 50 Hz);
-    # with 0.99 (1 s) a topple foreseen more than a second ahead cost the policy almost nothing.
-    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(log_std_init=-0.5, gamma=0.995))
+    ppo: PPOConfig = field(default_factory=locomotion_ppo)
 
     def validate(self) -> None:
         p = self.ppo
@@ -193,7 +196,7 @@ def warm_start(opts: StageOptions, cfg: LLCTrainConfig, ref: str) -> Artifact:
 
 def find_llc(opts: StageOptions, ref: str) -> Artifact:
     """An LLC by id or path: in the artifact store, else shipped in ``pretrained/`` (any robot)."""
-    return find_artifact(ArtifactStore(opts.artifacts_dir), ref, KIND)
+    return ArtifactStore(opts.artifacts_dir).load(ref, KIND)
 
 
 def run(opts: StageOptions, resume: bool = False, init_from: str | None = None) -> Artifact:

@@ -37,7 +37,7 @@ from pake.robot import DEFAULT_SPEC, load_spec
 from pake.umi.curriculum import SigmaLevels, sigmas
 from pake.umi.env import EPISODE_KEY, UmiEnv, UmiEnvConfig
 from stages.common import StageOptions, StageRun, resolve_config, shown, summary_table
-from stages.train_llc import SUMMARY_FILE, finished_metrics
+from stages.train_llc import SUMMARY_FILE, finished_metrics, locomotion_ppo
 
 KIND = "umi"
 LABEL = "train-umi"
@@ -48,9 +48,7 @@ class UmiTrainConfig:
     robot: str = DEFAULT_SPEC
     seed: int = 0
     env: UmiEnvConfig = field(default_factory=UmiEnvConfig)
-    # The LLC's PPO settings (stages/train_llc.py): initial action std e^-0.5, γ = 0.995 (a 2 s
-    # horizon at 100 Hz); the budget is the profile's.
-    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(log_std_init=-0.5, gamma=0.995))
+    ppo: PPOConfig = field(default_factory=locomotion_ppo)  # the LLC's; the budget is the profile's
 
     def validate(self) -> None:
         p = self.ppo

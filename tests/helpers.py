@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import io
 import os
+import shutil
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -123,3 +125,19 @@ class Payload:
 
     def __reduce__(self):
         return (open, (str(self.marker), "w"))
+
+
+@dataclass(frozen=True)
+class SmokeStack:
+    root: Path
+    dataset: Artifact
+    knf: Artifact
+    llc: Artifact
+    hlc: Artifact
+
+
+def copy_inputs(stack: SmokeStack, root: Path, *arts: Artifact) -> Path:
+    """A fresh artifact root holding copies of ``arts`` (each under its kind and id)."""
+    for art in arts:
+        shutil.copytree(art.path, root / art.kind / art.id)
+    return root

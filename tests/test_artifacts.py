@@ -594,5 +594,46 @@ def test_a_shipped_artifact_is_installed_only_after_a_full_verify(tmp_path):
             refusal(exc, shipped, "a.bin: hash mismatch")
             assert not (root / "dataset").exists() or list((root / "dataset").iterdir()) == []
         else:
+            no_shipped = _stage(root)
+            no_shipped.opts.shipped = False  # --no-shipped (make reproduce): trained here instead
+            assert no_shipped.shipped() is None and no_shipped.shipped_partial() is None
             art = _stage(root).shipped()
             assert art.path == root / "dataset" / built.id and ArtifactStore(root).load(built.id, "dataset")
+
+
+def test_every_loader_finds_a_shipped_artifact_by_its_id(tmp_path):
+    """An id that is not in the store is looked up among the shipped artifacts (``pretrained/``,
+    any directory name): ``pake eval-knf --knf ID`` and a dependant's recorded input alike."""
+    built = fake(tmp_path / "elsewhere", "dataset", files={"a.bin": b"abc"})
+    root = tmp_path / "store"
+    shutil.copytree(built.path, root / "pretrained" / "dataset-local")
+    store = ArtifactStore(root)
+    assert store.load(built.id, "dataset").path == (root / "pretrained" / "dataset-local").resolve()
+    with pytest.raises(PakeError, match="not found"):
+        store.load("local-0000000000", "dataset")
+    # A store holding its own copy of the id loads that one, never the shipped one.
+    shutil.copytree(built.path, root / "dataset" / built.id)
+    assert store.load(built.id, "dataset").path == root / "dataset" / built.id
+
+
+def test_an_artifact_ships_without_its_training_state_and_stays_whole(tmp_path):
+    """``pake artifacts ship``: the copy leaves the policies' training state (the optional part)
+    out, verifies in full and loads by its id; a missing required file, or a present but damaged
+    training state, is still refused."""
+    from pake.artifacts.store import ship
+
+    files = {"llc/policy.safetensors": b"actor" * 10, "llc/training.safetensors": b"critic" * 100, "log.txt": b"x"}
+    art = fake(tmp_path / "store", "hlc", files=files)
+    slim = ship(art, tmp_path / "pretrained" / "hlc-local")
+    assert (
+        not (slim.path / "llc" / "training.safetensors").exists() and (slim.path / "llc/policy.safetensors").is_file()
+    )
+    assert slim.verify() == [] and slim.content_hash == art.content_hash and slim.id == art.id
+    full = ship(art, tmp_path / "pretrained" / "hlc-full", with_training=True)
+    assert (full.path / "llc" / "training.safetensors").read_bytes() == files["llc/training.safetensors"]
+    with pytest.raises(PakeError, match="already exists"):
+        ship(art, slim.path)
+    (full.path / "llc" / "training.safetensors").write_bytes(b"critiC" * 100)  # present: still checked
+    assert full.verify() == ["llc/training.safetensors: hash mismatch"]
+    (slim.path / "log.txt").unlink()
+    assert slim.verify(deep=False) == ["log.txt: missing"]

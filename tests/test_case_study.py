@@ -20,7 +20,7 @@ from pake.hlc.env import HLCEnvConfig, SystemEnv
 from pake.hlc.schedule import ConstantSchedule, LissajousSchedule, TrajectorySequence
 from pake.mdp.commands import lerp_range
 from pake.robot import load_spec
-from stages import case_study, gen_dataset, train_hlc, train_knf, train_llc
+from stages import case_study, train_hlc
 from stages.common import StageOptions
 
 SPEC = load_spec()
@@ -34,15 +34,10 @@ def opts(root: Path, *sets: str, profile: str = "smoke") -> StageOptions:
 
 
 @pytest.fixture(scope="module")
-def pipeline(tmp_path_factory):
-    """dataset → knf, llc → hlc at the smoke profile (dataset and KNF smaller still: the case
-    study needs a system that runs, not one that tracks), in one artifact root."""
-    root = tmp_path_factory.mktemp("pipe")
-    ds = gen_dataset.run(opts(root, *SMALL_DATASET), workers=1)
-    knf = train_knf.run(opts(root, *SMALL_KNF), ds.id)
-    llc = train_llc.run(opts(root, "ppo.n_workers=0"))
-    hlc = train_hlc.run(opts(root), knf.id, llc.id)
-    return root, knf, hlc
+def pipeline(smoke_stack):
+    """The shared smoke pipeline (tests/conftest.py): the case study needs a system that runs,
+    not one that tracks."""
+    return smoke_stack.root, smoke_stack.knf, smoke_stack.hlc
 
 
 # ---- the Lissajous schedule ---------------------------------------------------------------

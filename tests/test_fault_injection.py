@@ -5,8 +5,6 @@ train-knf and train-llc have their own such tests (tests/test_knf_train.py, test
 
 from __future__ import annotations
 
-import dataclasses
-import io
 import json
 import os
 import signal
@@ -17,12 +15,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from helpers import REPO
-from rich.console import Console
+from helpers import REPO, copy_inputs
 
 from pake.artifacts import ArtifactStore
-from stages import gen_dataset, train_knf, train_llc
-from stages.common import StageOptions
 
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
 DATA = ["n_pairs=60000", "shard_size=5000", "fk_batch=1000"]
@@ -77,13 +72,11 @@ def test_gen_dataset_killed_after_some_shards_resumes_to_the_same_data(tmp_path,
 
 
 @pytest.fixture(scope="module")
-def knf_and_llc(tmp_path_factory):
-    root = tmp_path_factory.mktemp("inputs")
-    o = StageOptions(profile="smoke", artifacts_dir=root, console=Console(file=io.StringIO()))
-    ds = gen_dataset.run(o, workers=1)
-    knf = train_knf.run(o, ds.id)
-    llc = train_llc.run(dataclasses.replace(o, overrides=["ppo.n_workers=0"]))
-    return root, knf, llc
+def knf_and_llc(smoke_stack, tmp_path_factory):
+    """The shared smoke KNF and LLC (tests/conftest.py), copied into a root without their HLC."""
+    s = smoke_stack
+    root = copy_inputs(s, tmp_path_factory.mktemp("inputs"), s.dataset, s.knf, s.llc)
+    return root, s.knf, s.llc
 
 
 def test_train_hlc_killed_after_a_half_phase_continues_on_the_plain_rerun(knf_and_llc):

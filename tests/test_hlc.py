@@ -15,7 +15,7 @@ from rich.console import Console
 from pake.errors import PakeError
 from pake.hlc.env import LATENT_SCALE, HLCEnvConfig, SystemEnv
 from pake.robot import load_spec
-from stages import evaluate, gen_dataset, train_hlc, train_knf, train_llc
+from stages import evaluate, train_hlc
 from stages.common import StageOptions
 
 SPEC = load_spec()
@@ -26,14 +26,9 @@ def opts(root: Path, *sets: str, profile: str = "smoke") -> StageOptions:
 
 
 @pytest.fixture(scope="module")
-def pipeline(tmp_path_factory):
-    """dataset → knf, llc → hlc at the smoke profile, in one artifact root."""
-    root = tmp_path_factory.mktemp("pipe")
-    ds = gen_dataset.run(opts(root), workers=1)
-    knf = train_knf.run(opts(root), ds.id)
-    llc = train_llc.run(opts(root, "ppo.n_workers=0"))
-    hlc = train_hlc.run(opts(root), knf.id, llc.id)
-    return root, knf, llc, hlc
+def pipeline(smoke_stack):
+    """dataset → knf, llc → hlc at the smoke profile, in one artifact root (tests/conftest.py)."""
+    return smoke_stack.root, smoke_stack.knf, smoke_stack.llc, smoke_stack.hlc
 
 
 def test_action_to_latent_is_scaled_tanh(pipeline):
@@ -56,6 +51,34 @@ def test_action_to_latent_is_scaled_tanh(pipeline):
     ref = env.ref_applied[0]
     assert np.allclose(env.llc.cmd.base[0], ref[:3]) and np.allclose(env.llc.q_target[0, 12:], ref[3:])
     env.close()
+
+
+def test_the_latent_penalty_scales_the_hlc_reward_by_its_term(pipeline):
+    """env.latent_penalty w multiplies a learning HLC's reward by exp(−0.1·w·‖z‖²) (a penalty
+    in r_neg); at w = 0 (the paper's reward) nothing changes."""
+    from pake.knf.decode import Knf
+    from pake.rl.frozen import FrozenPolicy
+
+    root, knf_art, _, hlc = pipeline
+    knf = Knf.load(knf_art.id, root, SPEC)
+    llc = FrozenPolicy.load(hlc.path / "llc")
+    a = np.full(12, 0.4, np.float32)
+    rewards = {}
+    for w in (0.0, 3.0):
+        env = SystemEnv(SPEC, HLCEnvConfig(latent_penalty=w), knf, llc_policy=llc, learner="hlc")
+        env.reset(seed=5)
+        rewards[w] = env.step(a)[1]
+        z2 = float(np.sum(np.square(env.z[0])))
+        env.close()
+    assert z2 > 0.1 and rewards[3.0] == pytest.approx(rewards[0.0] * np.exp(-0.1 * 3.0 * z2), rel=1e-6)
+
+
+def test_an_hlc_only_run_skips_the_llc_half_phases():
+    cfg = train_hlc.HLCTrainConfig(llc_steps=0)
+    cfg.validate()
+    assert cfg.parts() == ("hlc",) and train_hlc.simulation_steps(cfg) == cfg.phases * cfg.hlc_steps * 2
+    with pytest.raises(PakeError, match="ablation=true"):
+        train_hlc.HLCTrainConfig(llc_steps=0, ablation=True).validate()
 
 
 @pytest.mark.parametrize("learner", ["hlc", "llc", None])
@@ -174,6 +197,39 @@ def test_evaluate_compares_pake_with_the_trained_ablation(pipeline):
     assert "paired" not in table["PAKE"] and table["(-)HLC"]["paired"]["reference"] == "PAKE"
     with pytest.raises(PakeError, match="--method PAKE="):
         evaluate.run(opts(root), method_flags=[f"PAKE={ablation.id}"])  # an ablation run has no HLC
+
+
+def test_evaluate_runs_a_pretrained_llc_at_zero_latent_on_moving_targets(pipeline):
+    """The system before stage 3 (the pretrained LLC at z = 0, its KNF from --knf) beside PAKE, on
+    moving Bézier targets: the same episodes for both, no Table II without one target each."""
+    import csv
+
+    root, knf, llc, hlc = pipeline
+    flags = [f"PAKE={hlc.id}", f"LLC at z=0={llc.id}"]
+    art = evaluate.run(opts(root, "workers=1", "targets=bezier"), method_flags=flags, knf_ref=knf.id)
+    assert {k: v["id"] for k, v in art.manifest["inputs"].items()} == {"hlc": hlc.id, "llc": llc.id, "knf": knf.id}
+    with open(art.path / "episodes.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    by = {m: [(r["episode"], r["x"]) for r in rows if r["method"] == m] for m in art.config["methods"]}
+    assert by["PAKE"] == by["LLC at z=0"] and len(by["PAKE"]) == 4
+    report = (art.path / "report.md").read_text()
+    assert "moving EE targets" in report and "## Table II" not in report and "left out" in report
+    assert not (art.path / "errors_3d.png").exists()
+    with pytest.raises(PakeError, match="--method LLC at z=0=.*--knf"):
+        evaluate.run(opts(root), method_flags=[f"LLC at z=0={llc.id}"])
+    with pytest.raises(PakeError, match="--knf .*no evaluated method"):
+        evaluate.run(opts(root), method_flags=[f"PAKE={hlc.id}"], knf_ref=knf.id)
+    with pytest.raises(PakeError, match="targets='moving'"):
+        evaluate.run(opts(root, "targets=moving"), hlc.id)
+
+
+def test_moving_targets_keep_the_velocity_commands_of_fixed_ones():
+    env = HLCEnvConfig()
+    fixed = evaluate.episode_specs(evaluate.EvaluateConfig(episodes=3, seed=3), SPEC, env)
+    moving = evaluate.episode_specs(evaluate.EvaluateConfig(episodes=3, seed=3, targets="bezier"), SPEC, env)
+    assert all(np.array_equal(a["velocity"], b["velocity"]) for a, b in zip(fixed, moving))
+    traj = moving[0]["trajectory"]
+    assert not np.allclose(traj.pose(0.0), traj.pose(3.0))  # the target moves
 
 
 def test_evaluate_lockstep_groups_change_no_episode(pipeline):

@@ -21,23 +21,34 @@ done
 """
 
 
-@pytest.mark.skipif(shutil.which("make") is None, reason="needs GNU make")
-def test_make_all_with_a_space_in_the_artifacts_path(tmp_path):
+def fake_bin(tmp_path):
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     (bin_dir / ".installed").touch()  # newer than pyproject.toml: make creates no venv
     pake = bin_dir / "pake"
     pake.write_text(FAKE_PAKE)
     pake.chmod(0o755)
+    return bin_dir
+
+
+def make(bin_dir, *args: str) -> subprocess.CompletedProcess:
+    """``make -C <repo> ARGS`` with the stand-in pake of ``bin_dir``."""
+    cmd = ["make", "-C", str(REPO), *args, "PROFILE=smoke", f"BIN={bin_dir}"]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+
+
+def logged_calls(bin_dir):
+    return [line.split("|")[:-1] for line in (bin_dir / "calls.log").read_text().splitlines()]
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="needs GNU make")
+def test_make_all_with_a_space_in_the_artifacts_path(tmp_path):
+    bin_dir = fake_bin(tmp_path)
     artifacts = tmp_path / "my artifacts"
-    proc = subprocess.run(
-        ["make", "-C", str(REPO), "all", "PROFILE=smoke", f"ARTIFACTS={artifacts}", f"BIN={bin_dir}"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    proc = make(bin_dir, "all", f"ARTIFACTS={artifacts}")
     assert proc.returncode == 0, proc.stderr
-    calls = [line.split("|")[:-1] for line in (bin_dir / "calls.log").read_text().splitlines()]
+    calls = logged_calls(bin_dir)
+    assert not any("--no-shipped" in c for c in calls)  # make all uses what is shipped
     assert [c[0] for c in calls] == [
         "gen-dataset",
         "train-knf",
@@ -60,10 +71,17 @@ def test_make_all_with_a_space_in_the_artifacts_path(tmp_path):
     ]
     for stage in ("dataset", "knf", "llc", "hlc", "hlc-small", "ablation", "umi", "report", "case-study"):
         assert (artifacts / ".stamps" / "smoke" / stage).read_text() == "smoke-0123456789\n"
-    again = subprocess.run(
-        ["make", "-C", str(REPO), "all", "PROFILE=smoke", f"ARTIFACTS={artifacts}", f"BIN={bin_dir}"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    again = make(bin_dir, "all", f"ARTIFACTS={artifacts}")
     assert again.returncode == 0 and len((bin_dir / "calls.log").read_text().splitlines()) == len(calls)
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="needs GNU make")
+def test_make_reproduce_trains_every_stage_itself_in_its_own_root(tmp_path):
+    bin_dir = fake_bin(tmp_path)
+    root = tmp_path / "again"
+    proc = make(bin_dir, "reproduce", f"REPRODUCE_ARTIFACTS={root}")
+    assert proc.returncode == 0, proc.stderr
+    calls = logged_calls(bin_dir)
+    assert len(calls) == 9 and all(c[c.index("--artifacts-dir") + 1] == str(root) for c in calls)
+    trained = [c for c in calls if c[0].startswith("train-")]
+    assert len(trained) == 6 and all("--no-shipped" in c for c in trained)

@@ -41,6 +41,12 @@ __all__ = ["MANIFEST", "SCHEMA_VERSION", "Artifact", "ArtifactBuilder", "Artifac
            "canonical_json", "read_manifest", "short_hash"]  # fmt: skip
 
 PARTIAL_PREFIX = ".partial-"
+# The optional part of an artifact: a policy's training state (critic, optimiser moments;
+# pake/rl/policy_io.py). Inference never reads it, so an artifact shipped without it is whole; only
+# continuing its training needs it.
+TRAINING_STATE = "training.safetensors"
+SHIPPED_DIR = "pretrained"  # shipped artifacts: <store>/pretrained and the repository's artifacts/pretrained
+REPO_SHIPPED = Path(__file__).resolve().parents[2] / "artifacts" / SHIPPED_DIR
 CONTENT_HASH_LEN = 16  # hex digits of an artifact's content hash (what dependants record)
 _HASH_BLOCK = 1 << 22
 
@@ -134,7 +140,8 @@ class Artifact:
         linked = [r for r in files if _linked(self.path, r, checked)]
         problems += [f"{r}: a symbolic link, not a file of the artifact" for r in linked]
         existing = [r for r in files if r not in linked and (self.path / r).is_file()]
-        problems += [f"{r}: missing" for r in files if r not in linked and r not in existing]
+        missing = [r for r in files if r not in linked and r not in existing and not is_optional(r)]
+        problems += [f"{r}: missing" for r in missing]
         for r in existing:
             if (self.path / r).stat().st_size != files[r]["size"]:
                 problems.append(f"{r}: size {(self.path / r).stat().st_size} != {files[r]['size']}")
@@ -155,6 +162,36 @@ class Artifact:
             raise PakeError(f"artifact {self.path}: {rel} is not one of its files")
         if file_sha256(self.path / rel) != rec["sha256"]:
             raise PakeError(f"artifact {self.path}: corrupted ({rel}: hash mismatch)")
+
+
+def is_optional(rel: str) -> bool:
+    """Whether the artifact file ``rel`` may be left out (a policy's training state)."""
+    return Path(rel).name == TRAINING_STATE
+
+
+def ship(art: Artifact, dest: Path, with_training: bool = False) -> Artifact:
+    """A copy of ``art`` in the new directory ``dest`` (``pake artifacts ship``), checked in full
+    before and after, without its optional part unless ``with_training``. Built beside ``dest``
+    and renamed into place, so ``dest`` is whole or absent."""
+    if dest.exists():
+        raise PakeError(f"--to {dest}: already exists; ship into a new directory")
+    if problems := art.verify(deep=True):
+        raise PakeError(f"artifact {art.path}: corrupted ({'; '.join(problems[:3])})")
+    tmp = dest.with_name(f".ship-{dest.name}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        for rel in [*art.manifest["files"], MANIFEST]:
+            if (is_optional(rel) and not with_training) or not (art.path / rel).is_file():
+                continue  # left out here, or already by an earlier ship
+            (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(art.path / rel, tmp / rel)
+        copied = Artifact(tmp, read_manifest(tmp))
+        if problems := copied.verify(deep=True):
+            raise PakeError(f"--to {dest}: the copy does not verify ({'; '.join(problems[:3])})")
+        os.replace(tmp, dest)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return Artifact(dest, copied.manifest)
 
 
 def read_manifest(path: Path) -> dict:
@@ -224,21 +261,53 @@ class ArtifactStore:
         raise PakeError(f"artifact {ref!r}: not found under {self.root}" + (f"/{kind}" if kind else ""))
 
     def load(self, ref: str, kind: str, robot_hash: str | None = None, deep: bool = True) -> Artifact:
-        """Load an input artifact, refusing it (one-line PakeError) if it is missing, incomplete,
-        corrupted or edited, of another schema or kind, or built for another robot."""
-        return self.check(self.resolve(ref, kind), kind, robot_hash, deep)
+        """Load an input artifact (a path, ``kind/id``, a bare id, or the id of a shipped one),
+        refusing it (one-line PakeError) if it is missing, incomplete, corrupted or edited, of
+        another schema or kind, or built for another robot."""
+        try:
+            path = self.resolve(ref, kind)
+        except PakeError:
+            if (shipped := self.shipped(kind, ref)) is None:
+                raise
+            path = shipped
+        return self.check(path, kind, robot_hash, deep)
+
+    def shipped_dirs(self) -> builtins.list[Path]:
+        """Where shipped artifacts live: this store's ``pretrained/`` and the repository's."""
+        dirs = [self.root / SHIPPED_DIR, REPO_SHIPPED]
+        return builtins.list(dict.fromkeys(d.resolve() for d in dirs if d.is_dir()))
+
+    def shipped(self, kind: str, art_id: str) -> Path | None:
+        """The shipped artifact of this kind and id (under any directory name, e.g.
+        ``pretrained/knf-local``), unchecked; None if there is none."""
+        for d in self.shipped_dirs():
+            for manifest in sorted(d.glob(f"*/{MANIFEST}")):
+                try:
+                    head = read_manifest(manifest.parent)
+                except PakeError:
+                    continue
+                if head.get("kind") == kind and head.get("id") == art_id:
+                    return manifest.parent
+        return None
 
     def load_input(
         self, dependant: Artifact, name: str, kind: str, robot_hash: str | None = None, deep: bool = True
     ) -> Artifact:
-        """The input ``name`` that ``dependant``'s manifest records, by its id in this store, and
-        only if it is the very content the dependant was built from (its recorded content hash)."""
+        """The input ``name`` that ``dependant``'s manifest records, by its id in this store (else
+        shipped), and only if it is the very content the dependant was built from (its recorded
+        content hash)."""
         rec = dependant.manifest["inputs"].get(name)
         if rec is None:
             raise PakeError(f"artifact {dependant.path}: records no {name} input")
         if rec["kind"] != kind:
             raise PakeError(f"artifact {dependant.path}: its {name} input is a {rec['kind']!r}, expected {kind!r}")
-        art = self.check(self.locate(rec["id"], kind), kind, robot_hash, deep)
+        try:
+            path = self.locate(rec["id"], kind)
+        except PakeError:
+            if (shipped := self.shipped(kind, rec["id"])) is None:
+                raise
+            path = shipped
+        art = self.check(path, kind, robot_hash, deep)
         if art.content_hash != rec["content_hash"]:
             raise PakeError(
                 f"artifact {art.path}: not the {kind} {dependant.kind} {dependant.id} was built from (content hash "

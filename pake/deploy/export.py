@@ -170,10 +170,8 @@ def load_stack(ref: str, artifacts_dir: str | Path) -> Stack:
     """The stack of an hlc artifact (id, ``kind/id`` or path; also one shipped in pretrained/):
     its HLC and fine-tuned LLC, and the KNF it was trained with (found by the id and content
     hash its manifest records), each checked in full before it is read."""
-    from stages.common import find_artifact
-
     store = ArtifactStore(artifacts_dir)
-    hlc = find_artifact(store, ref, "hlc")
+    hlc = store.load(ref, "hlc")
     spec = load_spec(hlc.config.get("robot", DEFAULT_SPEC))
     if hlc.manifest["robot"].get("hash") != spec.hash:
         raise PakeError(
@@ -196,21 +194,7 @@ def load_stack(ref: str, artifacts_dir: str | Path) -> Stack:
 def _knf_of(store: ArtifactStore, hlc: Artifact, spec: RobotSpec) -> Artifact:
     """The KNF ``hlc`` was trained with, by the id and content hash its manifest records: in the
     store, as ``pake evaluate`` finds it, or else shipped in pretrained/ with that content."""
-    from stages.common import find_artifact
-
-    try:
-        return store.load_input(hlc, "knf", "knf", robot_hash=spec.kinematic_hash)
-    except PakeError as exc:
-        rec = hlc.manifest["inputs"].get("knf")
-        if rec is None:
-            raise
-        try:
-            shipped = find_artifact(store, rec["id"], "knf", robot_hash=spec.kinematic_hash)
-        except PakeError:
-            raise exc from None
-        if shipped.content_hash != rec["content_hash"]:
-            raise exc from None
-        return shipped
+    return store.load_input(hlc, "knf", "knf", robot_hash=spec.kinematic_hash)
 
 
 def _record(art: Artifact, files: list[str]) -> dict:

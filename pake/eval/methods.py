@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from pake.hlc.env import HLCEnvConfig, SystemEnv
 from pake.rl.frozen import FrozenPolicy
@@ -28,7 +29,7 @@ class MethodInputs:
     spec: RobotSpec
     env: HLCEnvConfig
     artifact: Path  # the method's own artifact directory (of kind Method.kind)
-    knf_ref: str | None = None  # the KNF artifact's path, where Method.needs_knf
+    knf_ref: str | None = None  # the KNF artifact's path, where Method.knf is not "none"
     artifacts_dir: str | None = None  # the artifact root the KNF is loaded from
 
 
@@ -42,7 +43,9 @@ class Method:
     kind: str  # the artifact kind it runs: "hlc" or "llc"
     build: Callable[..., SystemEnv]  # (inputs: MethodInputs, num_envs: int = 1) -> env of num_envs envs
     check: Callable[[dict], str | None] = lambda config: None  # default: any artifact of its kind
-    needs_knf: bool = True  # the artifact records the KNF it was trained with (input "knf")
+    # Where its KNF comes from: "input" (the KNF the artifact was trained with, its input "knf"),
+    # "flag" (``pake evaluate --knf``: an LLC artifact records none) or "none" (a baseline).
+    knf: Literal["input", "flag", "none"] = "input"
 
 
 def _knf(inp: MethodInputs):
@@ -61,7 +64,16 @@ def _pake(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
 
 def _zero_latent(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
     """The KNF decoded at z = 0, the artifact's ``llc/`` tracking: no HLC."""
-    llc = FrozenPolicy.load(inp.artifact / "llc")
+    return _at_zero(inp, FrozenPolicy.load(inp.artifact / "llc"), num_envs)
+
+
+def _pretrained_at_zero(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
+    """The KNF decoded at z = 0, a stage-2 LLC artifact (its policy at the root) tracking: the
+    system before any stage-3 fine-tuning."""
+    return _at_zero(inp, FrozenPolicy.load(inp.artifact), num_envs)
+
+
+def _at_zero(inp: MethodInputs, llc: FrozenPolicy, num_envs: int) -> SystemEnv:
     return SystemEnv(inp.spec, inp.env, _knf(inp), llc_policy=llc, hlc_policy=None, learner=None, num_envs=num_envs)
 
 
@@ -119,18 +131,25 @@ METHODS: dict[str, Method] = {
             _with_hlc,
         ),
         Method(
+            "LLC at z=0",
+            "diagnostic: the KNF (pake evaluate --knf) at z = 0 on a pretrained LLC, before stage 3",
+            "llc",
+            _pretrained_at_zero,
+            knf="flag",
+        ),
+        Method(
             "VBC",
             "baseline (Liu et al. 2024): RL legs (the pretrained LLC, torso at nominal) + DLS IK arm",
             "llc",
             _vbc,
-            needs_knf=False,
+            knf="none",
         ),
         Method(
             "Umi-on-Legs",
             "baseline (Ha et al. 2024): one end-to-end PPO policy for all joints, EE targets in the body frame",
             "umi",
             _umi,
-            needs_knf=False,
+            knf="none",
         ),
     )
 }

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from pake import ranges
+from pake.config import added_field
 from pake.eval.metrics import orientation_error, planar_velocity_error, position_error, yaw_rate_error
 from pake.hlc.bezier import WEIGHT_RANGE, sample_trajectory
 from pake.hlc.schedule import PoseTrajectory, TrajectorySequence, VelocitySchedule
@@ -51,6 +52,9 @@ class HLCEnvConfig:
     action_clip: float = 3.0
     decimation: int = 2  # LLC steps per HLC step (100 Hz / 2 = 50 Hz)
     smoothness: float = 20.0  # scale of ‖q_ref,t − q_ref,t−1‖², a penalty in r_neg (Sec. III-D.1)
+    # Scale of ‖z‖², a penalty in the HLC's r_neg (not the paper's; 0 = off): z = 0 is where the
+    # (−)HLC stands, and the HLC leaves it only where the task reward pays for it (docs/hlc.md).
+    latent_penalty: float = added_field(0.0)
     bezier_weights: tuple[float, float] = WEIGHT_RANGE
 
     def validate(self, key: str) -> None:
@@ -59,6 +63,7 @@ class HLCEnvConfig:
         ranges.positive(f"{key}.action_clip", self.action_clip)
         ranges.at_least(f"{key}.decimation", self.decimation, 1)
         ranges.non_negative(f"{key}.smoothness", self.smoothness)
+        ranges.non_negative(f"{key}.latent_penalty", self.latent_penalty)
         low, high = self.bezier_weights
         ranges.positive(f"{key}.bezier_weights[0]", low)
         ranges.between(f"{key}.bezier_weights[1]", high, low)
@@ -184,14 +189,17 @@ class SystemEnv(gym.Env):
                 standing[j] = np.linalg.norm(vel) < self.cfg.llc.commands.standing_speed
 
     def _llc_step(self, llc_actions: np.ndarray):
-        """One LLC step of every env on its prepared reference; the smoothness penalty joins
-        r_neg per step."""
+        """One LLC step of every env on its prepared reference; the smoothness penalty (and, for a
+        learning HLC, the latent penalty) joins r_neg per step."""
         d = np.where(self.has_applied, np.sum(np.square(self.ref_pending - self.ref_applied), axis=-1), 0.0)
         self.ref_applied[:] = self.ref_pending
         self.has_applied[:] = True
         obs, r, terminated, truncated, infos = self.llc.step_batch(llc_actions)
         self._record_errors()
-        return obs, r * np.exp(-NEG_GAIN * self.cfg.smoothness * d), terminated, truncated, infos
+        neg = self.cfg.smoothness * d
+        if self.learner == "hlc":  # the LLC, learning, cannot change z
+            neg = neg + self.cfg.latent_penalty * np.sum(np.square(self.z), axis=-1)
+        return obs, r * np.exp(-NEG_GAIN * neg), terminated, truncated, infos
 
     def _choose_latents(self, rows: np.ndarray, obs: dict[str, np.ndarray]) -> None:
         """The frozen HLC re-chooses z for these envs from the batch's observations ``obs`` (one

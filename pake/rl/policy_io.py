@@ -26,12 +26,13 @@ import torch
 from gymnasium import spaces
 from safetensors.torch import load_file, save_file
 
+from pake.artifacts.store import TRAINING_STATE
 from pake.errors import PakeError
 from pake.safe_io import flatten_optimizer, unflatten_optimizer
 
 FORMAT = 1
 POLICY_TENSORS = "policy.safetensors"
-TRAINING_TENSORS = "training.safetensors"
+TRAINING_TENSORS = TRAINING_STATE  # the optional part of an artifact (pake/artifacts/store.py)
 POLICY_JSON = "policy.json"
 POLICY_FILES = (POLICY_TENSORS, POLICY_JSON)  # what inference needs
 ACTOR_PREFIXES = ("log_std", "mlp_extractor.policy_net.", "action_net.")
