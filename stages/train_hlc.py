@@ -256,7 +256,7 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
     cfg.hlc_ppo.pi, cfg.hlc_ppo.vf = SIZES[cfg.size]
     check_llc_env(cfg.env.llc, llc_art)
     stage = StageRun(KIND, cfg, opts, inputs={"knf": knf_art, "llc": llc_art})
-    if (done := stage.existing()) is not None:
+    if (done := stage.existing() or stage.shipped()) is not None:
         stage.console.print(f"[green]hlc {stage.id} is up to date[/] ({done.path}); --force retrains it")
         return done
     # A rerun continues after the last finished half-phase whatever the flags; only --force starts over.

@@ -371,3 +371,17 @@ def test_a_plain_rerun_continues_after_the_last_finished_half_phase(pipeline, tm
     assert (art.path / "learning_curve_llc.csv").read_text().splitlines() == rows  # the finished half-phase's rows only
     log = (art.path / "log.txt").read_text()
     assert log.count("phase 1/") == 3  # the finished half-phase is not trained again
+
+
+def test_a_shipped_hlc_is_installed_instead_of_trained(pipeline, tmp_path):
+    """An hlc artifact shipped inference-only (``pake artifacts ship``) under pretrained/ with the
+    id train-hlc would build is installed, not retrained: what ``make all`` relies on."""
+    from pake.artifacts.store import ship
+
+    root, knf, llc, hlc = pipeline
+    for art in (knf, llc):
+        shutil.copytree(art.path, tmp_path / art.kind / art.id)
+    ship(hlc, tmp_path / "pretrained" / "hlc-smoke")
+    art = train_hlc.run(opts(tmp_path), knf.id, llc.id)
+    assert art.id == hlc.id and art.path == tmp_path / "hlc" / hlc.id and not art.verify()
+    assert not (art.path / "hlc" / "training.safetensors").exists() and not list((tmp_path / "hlc").glob(".partial-*"))
