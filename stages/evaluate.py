@@ -27,7 +27,7 @@ import torch
 
 from pake import ranges
 from pake.artifacts import Artifact, ArtifactStore
-from pake.config import from_dict, to_dict
+from pake.config import added_field, from_dict, to_dict
 from pake.errors import PakeError
 from pake.eval.methods import METHODS, MethodInputs
 from pake.eval.metrics import (
@@ -91,7 +91,8 @@ class EvaluateConfig:
     settle_s: float = 2.0  # Sec. IV-C
     workers: int = 2
     lockstep: int = 16  # episodes a worker steps together (batched KNF decodes and inference)
-    targets: str = "fixed"  # one of TARGETS: "bezier" has no Table II or Fig. 5 (no one target per episode)
+    # One of TARGETS; "bezier" has no Table II or Fig. 5 (no one target per episode).
+    targets: str = added_field("fixed")
     methods: tuple[str, ...] = SHORTHAND  # registry names; the first is the paired differences' reference
     # The report input each method runs, by position ("hlc", "hlc2", "llc", ...; set by --method):
     # empty means that every method runs the "hlc" input (--hlc).
