@@ -73,11 +73,6 @@ class HLCTrainConfig:
     )
 
     def validate(self) -> None:
-        for name, p in (("hlc_ppo", self.hlc_ppo), ("llc_ppo", self.llc_ppo)):
-            if (p.n_envs * p.n_steps) % p.batch_size:
-                raise PakeError(
-                    f"{name}.batch_size={p.batch_size}: must divide n_envs × n_steps = {p.n_envs * p.n_steps}"
-                )
         if sorted(self.order) != ["hlc", "llc"]:
             raise PakeError(f"order={list(self.order)}: expected 'hlc' and 'llc', once each")
         if self.phases <= 0:

@@ -56,15 +56,6 @@ class LLCTrainConfig:
     env: LLCEnvConfig = field(default_factory=LLCEnvConfig)
     ppo: PPOConfig = field(default_factory=locomotion_ppo)
 
-    def validate(self) -> None:
-        p = self.ppo
-        if p.total_timesteps <= 0 or p.n_envs <= 0 or p.n_steps <= 0:
-            raise PakeError("ppo.total_timesteps, ppo.n_envs and ppo.n_steps must be positive")
-        if (p.n_envs * p.n_steps) % p.batch_size:
-            raise PakeError(
-                f"ppo.batch_size={p.batch_size}: must divide the rollout size n_envs × n_steps = {p.n_envs * p.n_steps}"
-            )
-
 
 PROFILES = {
     "smoke": {

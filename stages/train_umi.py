@@ -21,7 +21,6 @@ import torch
 
 from pake.artifacts import Artifact
 from pake.artifacts.atomic import remove_dir, write_atomic
-from pake.errors import PakeError
 from pake.rl.callbacks import (
     CHECKPOINT_DIR,
     CURVE_FILE,
@@ -49,13 +48,6 @@ class UmiTrainConfig:
     seed: int = 0
     env: UmiEnvConfig = field(default_factory=UmiEnvConfig)
     ppo: PPOConfig = field(default_factory=locomotion_ppo)  # the LLC's; the budget is the profile's
-
-    def validate(self) -> None:
-        p = self.ppo
-        if (p.n_envs * p.n_steps) % p.batch_size:
-            raise PakeError(
-                f"ppo.batch_size={p.batch_size}: must divide the rollout size n_envs × n_steps = {p.n_envs * p.n_steps}"
-            )
 
 
 PROFILES = {

@@ -197,7 +197,7 @@ class SystemEnv(gym.Env):
         obs, r, terminated, truncated, infos = self.llc.step_batch(llc_actions)
         self._record_errors()
         neg = self.cfg.smoothness * d
-        if self.learner == "hlc":  # the LLC, learning, cannot change z
+        if self.learner == "hlc" and self.cfg.latent_penalty:  # the LLC, learning, cannot change z
             neg = neg + self.cfg.latent_penalty * np.sum(np.square(self.z), axis=-1)
         return obs, r * np.exp(-NEG_GAIN * neg), terminated, truncated, infos
 

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 from pake import ranges
 from pake.config import added_field
+from pake.errors import PakeError
 
 # Learning rates above this are nonsense for PPO's Adam updates here: the largest any profile
 # uses is 5e-4, and training diverges long before 1e-2.
@@ -47,6 +48,11 @@ class PPOConfig:
                      "torch_threads"):  # fmt: skip
             ranges.at_least(f"{key}.{name}", getattr(self, name), 1)
         ranges.at_least(f"{key}.n_workers", self.n_workers, 0)
+        if (self.n_envs * self.n_steps) % self.batch_size:
+            raise PakeError(
+                f"{key}.batch_size={self.batch_size}: must divide the rollout size n_envs × n_steps = "
+                f"{self.n_envs * self.n_steps}"
+            )
         ranges.between(f"{key}.learning_rate", self.learning_rate, 0.0, MAX_LEARNING_RATE, low_open=True)
         ranges.between(f"{key}.lr_final", self.lr_final, 0.0, MAX_LEARNING_RATE)
         ranges.between(f"{key}.gamma", self.gamma, 0.0, 1.0, low_open=True)
