@@ -65,22 +65,22 @@ llc: $(STAMPS)/llc
 $(STAMPS)/llc: $(BIN)/.installed $(ROBOT) $(CORE)
 	$(PAKE) train-llc $(TRAIN) --resume --stamp "$@"
 
+# PAKE's HLC, trained on the LLC the (−)HLC run fine-tuned at z = 0 (--ablation; docs/hlc.md).
+STAGE3 = --knf "$$(cat "$(STAMP_DIR)/knf")" --llc "$$(cat "$(STAMP_DIR)/llc")"
 hlc: $(STAMPS)/hlc
-$(STAMPS)/hlc: $(STAMPS)/knf $(STAMPS)/llc $(CORE)
-	$(PAKE) train-hlc $(TRAIN) --knf "$$(cat "$(STAMP_DIR)/knf")" --llc "$$(cat "$(STAMP_DIR)/llc")" --resume \
-		--stamp "$@"
+$(STAMPS)/hlc: $(STAMPS)/ablation $(CORE)
+	$(PAKE) train-hlc $(TRAIN) $(STAGE3) --ablation "$$(cat "$(STAMP_DIR)/ablation")" --resume --stamp "$@"
 
 # HLC-small: the same stage 3 with the smaller HLC network (docs/hlc.md).
 hlc-small: $(STAMPS)/hlc-small
-$(STAMPS)/hlc-small: $(STAMPS)/knf $(STAMPS)/llc $(CORE)
-	$(PAKE) train-hlc $(TRAIN) --knf "$$(cat "$(STAMP_DIR)/knf")" --llc "$$(cat "$(STAMP_DIR)/llc")" --set size=small \
+$(STAMPS)/hlc-small: $(STAMPS)/ablation $(CORE)
+	$(PAKE) train-hlc $(TRAIN) $(STAGE3) --ablation "$$(cat "$(STAMP_DIR)/ablation")" --set size=small --resume \
 		--stamp "$@"
 
 # The (−)HLC ablation: stage 3 without an HLC, the LLC fine-tuned at z = 0 for PAKE's LLC budget.
 ablation: $(STAMPS)/ablation
 $(STAMPS)/ablation: $(STAMPS)/knf $(STAMPS)/llc $(CORE)
-	$(PAKE) train-hlc $(TRAIN) --knf "$$(cat "$(STAMP_DIR)/knf")" --llc "$$(cat "$(STAMP_DIR)/llc")" --set ablation=true \
-		--stamp "$@"
+	$(PAKE) train-hlc $(TRAIN) $(STAGE3) --set ablation=true --resume --stamp "$@"
 
 # The Umi-on-Legs baseline's end-to-end policy (docs/baselines.md); hours at the local profile.
 umi: $(STAMPS)/umi
@@ -94,7 +94,7 @@ report: $(STAMPS)/report
 $(STAMPS)/report: $(STAMPS)/hlc $(STAMPS)/hlc-small $(STAMPS)/ablation $(STAMPS)/umi $(CORE)
 	$(PAKE) evaluate $(STAGE) --stamp "$@" \
 		$(METHOD) "PAKE=$$(cat "$(STAMP_DIR)/hlc")" $(METHOD) "HLC-small=$$(cat "$(STAMP_DIR)/hlc-small")" \
-		$(METHOD) "(-)HLC=$$(cat "$(STAMP_DIR)/ablation")" $(METHOD) "(-)HLC on PAKE's LLC=$$(cat "$(STAMP_DIR)/hlc")" \
+		$(METHOD) "(-)HLC=$$(cat "$(STAMP_DIR)/ablation")" \
 		$(METHOD) "VBC=$$(cat "$(STAMP_DIR)/llc")" $(METHOD) "Umi-on-Legs=$$(cat "$(STAMP_DIR)/umi")"
 
 # The case study (paper Sec. IV-C, Fig. 6): 30 s of Lissajous velocity commands, three EE

@@ -15,6 +15,14 @@ from pake_cli.app import app, bench_app, out
 def train_hlc(
     knf: Annotated[str, typer.Option("--knf", help="KNF artifact id or path.")],
     llc: Annotated[str, typer.Option("--llc", help="Pretrained LLC artifact id or path.")],
+    ablation: Annotated[
+        Optional[str],
+        typer.Option(
+            "--ablation",
+            help="A (-)HLC hlc artifact (id or path; built by --set ablation=true): the HLC trains on its "
+            "fine-tuned LLC instead of fine-tuning the LLC in alternating phases (what make hlc does).",
+        ),
+    ] = None,
     profile: o.Profile = "local",
     artifacts_dir: o.ArtifactsDir = None,
     seed: o.Seed = None,
@@ -31,13 +39,22 @@ def train_hlc(
 ) -> None:
     """Train the HLC in the KNF latent space (z = 0.7·tanh(a)) and fine-tune the LLC with it.
 
-    Alternating phases: HLC with the LLC frozen, then LLC with the HLC frozen (paper Sec. III-D).
+    With --ablation (what make hlc passes) the HLC trains on the LLC that the (-)HLC run fine-tuned
+    at z = 0; without it, alternating phases fine-tune the LLC with the HLC frozen, then the HLC
+    with the LLC frozen (paper Sec. III-D).
+    --set ablation=true trains the (-)HLC itself: stage 3 with no HLC.
     --set size=small picks HLC-small (actor [128, 64], critic [256, 128, 64]) instead of HLC-large.
     """
     from stages import train_hlc as stage
 
     o.check_stamp(stamp)
-    art = stage.run(o.stage_options(profile, artifacts_dir, seed, set_, force, no_shipped), knf, llc, resume=resume)
+    art = stage.run(
+        o.stage_options(profile, artifacts_dir, seed, set_, force, no_shipped),
+        knf,
+        llc,
+        resume=resume,
+        ablation_ref=ablation,
+    )
     o.write_stamp(stamp, art.id)
 
 

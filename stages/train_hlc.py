@@ -13,10 +13,19 @@ the HLC trained against the final LLC. ``order`` swaps the two. The artifact hol
 half-phases run, at z = 0, with the same LLC budget PAKE's LLC gets; the artifact holds ``llc/``
 only, and ``pake evaluate`` runs it at z = 0.
 
-Exploration: the HLC starts where (−)HLC stands. Its initial mean action is ≈ 0 (SB3's action
-layer is initialised with gain 0.01), i.e. z ≈ 0, and its initial std is small (``hlc_ppo.
-log_std_init``) with no entropy bonus to grow it: an exploration of std 0.61 in action space
-(latent std ≈ 0.37) shook the arm enough to raise the LLC's falls from 38 % to 50–56 %. Rerunning the same command continues after the
+With ``--ablation`` (what ``make hlc`` passes) stage 3 is the (−)HLC run followed by the HLC:
+the LLC that run fine-tuned at z = 0 (the same phases × llc_steps) is frozen and only the HLC
+half-phases run on it. PAKE, HLC-small and (−)HLC then share one
+fine-tuned LLC, so what Table I sets between them is the HLC's contribution alone, and the LLC
+fine-tuning is paid once instead of once per HLC (documented departure: the paper fine-tunes
+the LLC alongside the HLC; docs/hlc.md).
+
+Exploration: the HLC starts where (−)HLC stands. Its action layer starts at zero, so its
+initial mean action is 0 in every state, i.e. z = 0 (PyTorch's default init gave a
+state-dependent latent of rms ≈ 0.11, which made the untrained HLC worse than z = 0), and its
+initial std is small (``hlc_ppo.log_std_init``) with no entropy bonus to grow it: an exploration
+of std 0.61 in action space (latent std ≈ 0.37) shook the arm enough to raise the LLC's falls
+from 38 % to 50–56 %. Rerunning the same command continues after the
 last finished half-phase (with or without ``--resume``; only ``--force`` starts over).
 """
 
@@ -84,11 +93,13 @@ class HLCTrainConfig:
                 "llc_steps=0 with ablation=true: the (−)HLC run fine-tunes only the LLC, it would train nothing"
             )
 
-    def parts(self) -> tuple[str, ...]:
+    def parts(self, after_ablation: bool = False) -> tuple[str, ...]:
         """The half-phases of each phase, in order: the (−)HLC ablation has no HLC ones, an
-        HLC-only run (llc_steps = 0) no LLC ones."""
+        HLC-only run (llc_steps = 0) and one after the ablation (``--ablation``) no LLC ones."""
         if self.ablation:
             return ("llc",)
+        if after_ablation:
+            return ("hlc",)
         return tuple(p for p in self.order if p == "hlc" or self.llc_steps > 0)
 
 
@@ -123,7 +134,8 @@ PROFILES = {
 
 
 def simulation_steps(cfg: HLCTrainConfig) -> int:
-    """Stage 3's budget in simulation (LLC) steps: an HLC step is ``env.decimation`` of them."""
+    """Stage 3's budget in simulation (LLC) steps: an HLC step is ``env.decimation`` of them.
+    After the ablation, the (−)HLC run's LLC fine-tuning is part of it."""
     hlc = 0 if cfg.ablation else cfg.hlc_steps * cfg.env.decimation
     return cfg.phases * (hlc + cfg.llc_steps)
 
@@ -162,6 +174,31 @@ def check_llc_env(env: LLCEnvConfig, llc_art: Artifact) -> None:
         raise PakeError(
             f"artifact {llc_art.path}: trained with other env.{bad[0]} settings than env.llc.{bad[0]} here "
             f"(set them equal with --set env.llc.{bad[0]}.…)"
+        )
+
+
+# Config the (−)HLC run shares with a run after it: the LLC it fine-tuned is this run's.
+ABLATION_SHARED = ("robot", "phases", "llc_steps", "order", "llc_ppo")
+HLC_ONLY_ENV = ("latent_penalty",)  # shapes only the HLC's reward
+
+
+def check_ablation(cfg: HLCTrainConfig, abl: Artifact, inputs: dict[str, Artifact]) -> None:
+    """Refuse an ``--ablation`` artifact whose LLC is not the one this run's stage 3 would have
+    fine-tuned: a (−)HLC run of the same KNF, LLC, LLC budget and system env."""
+    where = f"--ablation {abl.id}"
+    if not abl.config.get("ablation"):
+        raise PakeError(f"{where}: not a (−)HLC run (trained without ablation=true)")
+    for name, art in inputs.items():
+        theirs = abl.manifest.get("inputs", {}).get(name, {}).get("id")
+        if theirs != art.id:
+            raise PakeError(f"{where}: trained on {name} {theirs}, this run's {name} is {art.id}")
+    ours = json.loads(json.dumps(to_dict(cfg)))  # as the manifest holds it (tuples as lists)
+    env_theirs = {k: v for k, v in abl.config["env"].items() if k not in HLC_ONLY_ENV}
+    env_ours = {k: ours["env"][k] for k in env_theirs}
+    bad = [k for k in ABLATION_SHARED if abl.config.get(k) != ours[k]] + ([] if env_theirs == env_ours else ["env"])
+    if bad:
+        raise PakeError(
+            f"{where}: trained with other {bad[0]} settings than this run (set them equal with --set {bad[0]}=…)"
         )
 
 
@@ -222,7 +259,7 @@ def _half_phase(cfg: HLCTrainConfig, stage: StageRun, root: Path, state: dict, p
         elif part == "llc" or has_hlc:
             model = resume_model(llc_dir if part == "llc" else hlc_dir, venv, root / "tb", p, cfg.seed)
         else:
-            model = build_model(p, cfg.seed, venv, root / "tb")
+            model = build_model(p, cfg.seed, venv, root / "tb", zero_mean=True)  # z = 0 in every state
         runner = PPORunner(
             model, root, p, progress, "hlc_episode", log=stage.log, curve=curve.name,
             wall_s0=float(saved["wall_s"]) if saved else 0.0, checkpoint_tag={"half_phase": key},
@@ -240,8 +277,11 @@ def _half_phase(cfg: HLCTrainConfig, stage: StageRun, root: Path, state: dict, p
     return cb.summary()
 
 
-def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) -> Artifact:
-    """Train the HLC with LLC fine-tuning in phases. ``resume`` (the CLI's --resume) changes
+def run(
+    opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False, ablation_ref: str | None = None
+) -> Artifact:
+    """Train the HLC with LLC fine-tuning in phases, or on the LLC of the (−)HLC run
+    ``ablation_ref``. ``resume`` (the CLI's --resume) changes
     nothing: every rerun continues after the last finished half-phase."""
     cfg: HLCTrainConfig = resolve_config(HLCTrainConfig, PROFILES, opts)
     spec = load_spec(cfg.robot)
@@ -250,7 +290,14 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
     llc_art = store.load(llc_ref, "llc", robot_hash=spec.hash)
     cfg.hlc_ppo.pi, cfg.hlc_ppo.vf = SIZES[cfg.size]
     check_llc_env(cfg.env.llc, llc_art)
-    stage = StageRun(KIND, cfg, opts, inputs={"knf": knf_art, "llc": llc_art})
+    inputs = {"knf": knf_art, "llc": llc_art}
+    if ablation_ref is not None:
+        if cfg.ablation:
+            raise PakeError(f"--ablation {ablation_ref} with ablation=true: a (−)HLC run fine-tunes its own LLC")
+        abl_art = store.load(ablation_ref, KIND, robot_hash=spec.hash)
+        check_ablation(cfg, abl_art, inputs)
+        inputs["ablation"] = abl_art
+    stage = StageRun(KIND, cfg, opts, inputs=inputs)
     if (done := stage.existing() or stage.shipped()) is not None:
         stage.console.print(f"[green]hlc {stage.id} is up to date[/] ({done.path}); --force retrains it")
         return done
@@ -264,17 +311,19 @@ def run(opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False) ->
     hlc_dir, llc_dir = root / "hlc", root / "llc"
     for d in (hlc_dir, llc_dir):  # a run killed mid-swap left the last saved set aside
         recover_dir(d)
-    if not llc_dir.exists() or not state["done"]:
+    if not llc_dir.exists() or not state["done"]:  # the LLC stage 3 starts from
+        start = inputs["ablation"].path / "llc" if "ablation" in inputs else llc_art.path
         remove_dir(llc_dir)
         llc_dir.mkdir()
         for name in (*POLICY_FILES, TRAINING_TENSORS):
-            shutil.copy2(llc_art.path / name, llc_dir / name)
+            if name in POLICY_FILES or (start / name).is_file():  # a shipped (−)HLC may be inference-only
+                shutil.copy2(start / name, llc_dir / name)
     torch.set_num_threads(cfg.hlc_ppo.torch_threads)
     env_fn = functools.partial(make_system_env, cfg.robot, cfg.env, str(knf_art.path), str(store.root))
     summaries: dict[str, dict] = {}
     with stage.progress() as progress:
         for phase in range(cfg.phases):
-            for part in cfg.parts():
+            for part in cfg.parts(after_ablation="ablation" in inputs):
                 if f"{phase}:{part}" not in state["done"]:
                     summaries[part] = _half_phase(cfg, stage, root, state, phase, part, env_fn, progress)
     remove_dir(root / CHECKPOINT_DIR)  # the saved policies supersede it

@@ -297,6 +297,25 @@ def test_ablation_finetunes_only_the_llc_for_pakes_llc_budget(pipeline):
     assert art.config["ablation"] is True and not art.verify() and art.id != hlc.id
 
 
+def test_an_hlc_after_the_ablation_trains_only_the_hlc_on_its_frozen_llc(pipeline):
+    """``--ablation``: PAKE's stage 3 is the (−)HLC run followed by the HLC, so PAKE and (−)HLC
+    share one fine-tuned LLC (the ablation's, byte for byte) and differ only by the HLC."""
+    root, knf, llc, hlc = pipeline
+    ablation = train_hlc.run(opts(root, "ablation=true"), knf.id, llc.id)
+    art = train_hlc.run(opts(root), knf.id, llc.id, ablation_ref=ablation.id)
+    assert json.loads((art.path / train_hlc.STATE_FILE).read_text())["done"] == ["0:hlc"]
+    assert art.manifest["inputs"]["ablation"]["id"] == ablation.id and art.id not in (hlc.id, ablation.id)
+    for name in ("policy.safetensors", "policy.json"):
+        assert (art.path / "llc" / name).read_bytes() == (ablation.path / "llc" / name).read_bytes()
+    assert (art.path / "hlc" / "policy.safetensors").is_file() and not art.verify()
+    with pytest.raises(PakeError, match=r"--ablation .*other phases settings"):
+        train_hlc.run(opts(root, "phases=2"), knf.id, llc.id, ablation_ref=ablation.id)
+    with pytest.raises(PakeError, match=r"--ablation .*not a \(−\)HLC run"):
+        train_hlc.run(opts(root), knf.id, llc.id, ablation_ref=hlc.id)
+    with pytest.raises(PakeError, match=r"a \(−\)HLC run fine-tunes its own LLC"):
+        train_hlc.run(opts(root, "ablation=true"), knf.id, llc.id, ablation_ref=ablation.id)
+
+
 def test_paper_profile_spends_the_papers_stage_3_budget():
     cfg = train_hlc.HLCTrainConfig(phases=20, hlc_steps=17_500_000, llc_steps=15_000_000)
     assert train_hlc.PROFILES["paper"] == {"phases": 20, "hlc_steps": 17_500_000, "llc_steps": 15_000_000}

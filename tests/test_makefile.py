@@ -53,7 +53,7 @@ def test_make_all_with_a_space_in_the_artifacts_path(tmp_path):
         "gen-dataset",
         "train-knf",
         "train-llc",
-        *["train-hlc"] * 3,  # PAKE, HLC-small, the (−)HLC ablation
+        *["train-hlc"] * 3,  # the (−)HLC ablation, then PAKE and HLC-small on its LLC
         "train-umi",
         "evaluate",
         "case-study",
@@ -62,13 +62,14 @@ def test_make_all_with_a_space_in_the_artifacts_path(tmp_path):
         assert call[call.index("--artifacts-dir") + 1] == str(artifacts)
         assert call[call.index("--stamp") + 1].startswith(f"{artifacts}/.stamps/smoke/")
     assert calls[1][calls[1].index("--dataset") + 1] == "smoke-0123456789"
-    assert calls[3][calls[3].index("--knf") + 1] == calls[3][calls[3].index("--llc") + 1] == "smoke-0123456789"
-    assert [a for a in calls[4] if a.startswith("size=")] == ["size=small"]
-    assert [a for a in calls[5] if a.startswith("ablation=")] == ["ablation=true"]
+    for hlc in calls[3:6]:
+        assert hlc[hlc.index("--knf") + 1] == hlc[hlc.index("--llc") + 1] == "smoke-0123456789"
+    assert [a for a in calls[3] if a.startswith("ablation=")] == ["ablation=true"] and "--ablation" not in calls[3]
+    for hlc in calls[4:6]:
+        assert hlc[hlc.index("--ablation") + 1] == "smoke-0123456789"
+    assert [a for c in calls[4:6] for a in c if a.startswith("size=")] == ["size=small"]
     methods = [calls[7][i + 1] for i, a in enumerate(calls[7]) if a == "--method"]
-    assert methods == [
-        f"{m}=smoke-0123456789" for m in ("PAKE", "HLC-small", "(-)HLC", "(-)HLC on PAKE's LLC", "VBC", "Umi-on-Legs")
-    ]
+    assert methods == [f"{m}=smoke-0123456789" for m in ("PAKE", "HLC-small", "(-)HLC", "VBC", "Umi-on-Legs")]
     for stage in ("dataset", "knf", "llc", "hlc", "hlc-small", "ablation", "umi", "report", "case-study"):
         assert (artifacts / ".stamps" / "smoke" / stage).read_text() == "smoke-0123456789\n"
     again = make(bin_dir, "all", f"ARTIFACTS={artifacts}")

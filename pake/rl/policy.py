@@ -77,3 +77,12 @@ class AsymmetricActorCriticPolicy(ActorCriticPolicy):
         self.mlp_extractor = AsymmetricMlpExtractor(  # type: ignore[assignment]
             _dim(obs["actor"]), _dim(obs["critic"]), self._pi, self._vf
         )
+
+
+def zero_mean_actions(policy: ActorCriticPolicy) -> None:
+    """Start the action layer at zero: the mean action is 0 in every state, the std unchanged.
+    PyTorch's default init (SB3 keeps it without ``ortho_init``) gives a state-dependent mean of
+    rms ≈ 0.16 instead, which for the HLC is a latent far enough from z = 0 to cost falls."""
+    with torch.no_grad():
+        policy.action_net.weight.zero_()
+        policy.action_net.bias.zero_()

@@ -40,12 +40,13 @@ def _algorithm(overlap: bool):
     return OverlappedPPO if overlap else PPO
 
 
-def build_model(ppo: PPOConfig, seed: int, venv, tb_dir: Path | None):
-    """SB3 PPO with the asymmetric actor-critic and a linear learning-rate decay."""
-    from pake.rl.policy import AsymmetricActorCriticPolicy
+def build_model(ppo: PPOConfig, seed: int, venv, tb_dir: Path | None, zero_mean: bool = False):
+    """SB3 PPO with the asymmetric actor-critic and a linear learning-rate decay; with
+    ``zero_mean`` the untrained policy's mean action is 0 in every state (:func:`zero_mean_actions`)."""
+    from pake.rl.policy import AsymmetricActorCriticPolicy, zero_mean_actions
 
     lr0, lr1 = ppo.learning_rate, ppo.lr_final
-    return _algorithm(ppo.overlap)(
+    model = _algorithm(ppo.overlap)(
         AsymmetricActorCriticPolicy,
         venv,
         learning_rate=lambda f: lr1 + (lr0 - lr1) * f,  # f: remaining progress 1 → 0
@@ -65,6 +66,9 @@ def build_model(ppo: PPOConfig, seed: int, venv, tb_dir: Path | None):
         device="cpu",
         verbose=0,
     )
+    if zero_mean:
+        zero_mean_actions(model.policy)
+    return model
 
 
 def resume_model(directory: Path, venv, tb_dir: Path | None, ppo: PPOConfig, seed: int):
