@@ -178,12 +178,6 @@ def _resume_source(ref: str, store: ArtifactStore, cfg_dict: dict, spec: RobotSp
     return state
 
 
-def find_pretrained(store: ArtifactStore, art_id: str) -> Artifact | None:
-    """A shipped knf artifact with exactly this id (so ``make all`` does not retrain it)."""
-    path = store.shipped(KIND, art_id)
-    return None if path is None else ArtifactStore(path.parent).load(str(path), KIND)
-
-
 def find_resumable(store: ArtifactStore, cfg_dict: dict, robot_hash: str, shipped: bool = True) -> Artifact | None:
     """The finished knf artifact with the most steps that this run can continue (``--resume``),
     in the store or (``shipped``) among the shipped ones."""
@@ -286,7 +280,7 @@ def run(
     spec = load_spec(cfg.robot)
     data_art, data = _open_dataset(store, dataset, spec, cfg)
     stage = StageRun(KIND, cfg, opts, inputs={"dataset": data_art})
-    done = stage.existing() or (None if opts.force or not opts.shipped else find_pretrained(store, stage.id))
+    done = stage.existing() or stage.shipped()
     if done is not None:
         stage.console.print(f"[green]knf {stage.id} is up to date[/] ({done.path}); --force retrains it")
         return done

@@ -181,14 +181,16 @@ def test_resume_from_a_shorter_artifact(tmp_path, trained, data_root, dataset_id
 def test_resume_finds_the_longest_shorter_artifact_and_pretrained_ones_count_as_built(
     tmp_path, trained, data_root, dataset_id
 ):
-    """A KNF shipped in pretrained/ is up to date for make, and --resume continues a shorter one."""
+    """A KNF shipped in pretrained/ is up to date for make (installed into the store after its
+    check, as every stage's), and --resume continues a shorter one."""
     root = tmp_path / "store"
     (root / "dataset").mkdir(parents=True)
     os.symlink(data_root / "dataset" / dataset_id, root / "dataset" / dataset_id)
     (root / "pretrained").mkdir()
     shutil.copytree(trained.path, root / "pretrained" / trained.id)
     same = train(root, dataset_id)
-    assert same.path == root / "pretrained" / trained.id and not (root / "knf").exists()
+    assert same.path == root / "knf" / trained.id and not same.verify()
+    shutil.rmtree(same.path)  # --resume also finds a shorter one among the shipped
     longer = train(root, dataset_id, "steps=50", resume=True)
     assert f"resuming from {root / 'pretrained' / trained.id} at step 40" in (longer.path / "log.txt").read_text()
     fresh = train(root, dataset_id, "steps=30", "lr=2e-4", resume=True)  # nothing compatible: from scratch

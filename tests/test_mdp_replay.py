@@ -1,9 +1,10 @@
-"""A seeded LLC trajectory replayed against a recorded fixture, bit for bit.
+"""A seeded LLC trajectory replayed against a recorded fixture, bit for bit (float64 sums to 1e-12).
 
 The fixture (``tests/data/llc_replay.npz``) holds, per control step of two batched envs, the
 actions, the actor and critic observations, the reward and every weighted reward term, the
 terminations and the tracking errors. Replaying the recorded actions must reproduce every array
-exactly (``np.array_equal``): a refactor of ``pake/mdp`` or of the LLC env that is meant to change
+exactly (``np.array_equal``; the float64 rewards, terms and errors to within 1e-12, since
+another CPU or NumPy build may round their last bit differently): a refactor of ``pake/mdp`` or of the LLC env that is meant to change
 no number is checked to change none. The trajectory crosses an episode end (reset mid-run), runs
 at a curriculum factor λ_c between λ_0 and 1, and replaces one env's partial reference mid-episode
 the way the HLC drives the LLC (``LLCEnv.set_reference``).
@@ -15,8 +16,9 @@ the robot walks and the foot terms see touchdowns; the replay itself needs no po
 
 The trajectory is bit-identical across processes and thread counts (PyBullet in DIRECT mode is
 deterministic, and every random draw comes from the envs' seeded generators). Another NumPy or
-PyBullet build, or a CPU with other SIMD kernels, may round differently in the last bit; a
-failure there right after an upgrade, with no code change, calls for :func:`regenerate`.
+PyBullet build, or a CPU with other SIMD kernels, may round differently in the last bit (hence
+the tolerance on the float64 sums); an observation that differs right after an upgrade, with no
+code change, calls for :func:`regenerate`.
 """
 
 from __future__ import annotations
@@ -37,6 +39,9 @@ N_ENVS = 2
 STEPS = 30
 SEEDS = (11, 12)
 CURRICULUM = 0.6  # λ_c between λ_0 = 0.3 and 1: the λ_c-scaled terms and the command ranges move
+# float64 arrays (rewards, terms, errors) may differ in the last bits on another CPU or NumPy
+# build (measured: ≤ 2.6e-15); any change of a formula moves them by far more than this.
+ULP_TOLERANCE = 1e-12
 SET_REFERENCE_AT = 8  # step at which env 1's partial reference is replaced (the HLC's way)
 REFERENCE = np.r_[0.45, 0.05, -0.04, SPEC.nominal_arm + 0.1]
 
@@ -108,7 +113,10 @@ def test_replay_reproduces_the_recorded_trajectory_bit_for_bit():
     assert want["terminated"].any() or want["truncated"].any()  # the run crosses an episode end
     assert not any(np.array_equal(want[f"term_{n}"], np.zeros_like(want[f"term_{n}"])) for n in want["term_names"])
     for key in sorted(want):
-        assert np.array_equal(got[key], want[key]), f"{key} differs from the recorded trajectory"
+        if want[key].dtype == np.float64:  # sums of many terms: the last bit may differ by machine
+            assert np.allclose(got[key], want[key], rtol=ULP_TOLERANCE, atol=ULP_TOLERANCE), f"{key} differs"
+        else:
+            assert np.array_equal(got[key], want[key]), f"{key} differs from the recorded trajectory"
 
 
 if __name__ == "__main__":

@@ -93,10 +93,10 @@ def leg_targets(action, nominal_legs, cfg: LLCEnvConfig):
 class _Episodes:
     """Per-env running sums of one episode each (reward, terms, power, settled tracking errors)."""
 
-    def __init__(self, n: int, n_terms: int):
+    def __init__(self, n: int, n_terms: int, n_errors: int):
         self.reward = np.zeros(n)
         self.power = np.zeros(n)
-        self.errors = np.zeros((n, len(ERROR_NAMES)))
+        self.errors = np.zeros((n, n_errors))
         self.n_err = np.zeros(n, dtype=np.int64)
         self.terms = np.zeros((n, n_terms))  # weighted reward terms, in Reward.names order
         self.arm_contact = np.zeros(n, dtype=bool)  # the arm touched the body in this episode
@@ -113,6 +113,7 @@ class LLCEnv(gym.Env):
     """``num_envs`` robots in their own PyBullet worlds; dict observations {actor, critic}."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+    ERRORS: tuple[str, ...] = ERROR_NAMES  # what tracking_errors() returns, column by column
 
     def __init__(self, spec: RobotSpec, cfg: LLCEnvConfig, render_mode: str | None = None, num_envs: int = 1):
         self.robot, self.cfg, self.render_mode, self.num_envs = spec, cfg, render_mode, num_envs
@@ -146,7 +147,7 @@ class LLCEnv(gym.Env):
         self.q_target = np.zeros((n, n_joints))
         self.actions = np.zeros((n, cfg.obs.action_history, self.n_legs))
         self.steps = np.zeros(n, dtype=np.int64)
-        self.episodes = _Episodes(n, len(self.reward.names))
+        self.episodes = _Episodes(n, len(self.reward.names), len(self.ERRORS))
         self._context_now: StepContext | None = None  # set by every reset_env and step_batch
 
     # ---- curriculum -----------------------------------------------------------------
@@ -313,19 +314,29 @@ class LLCEnv(gym.Env):
             ep.n_err += settled
 
     def _episode_summary(self, j: int, fell: bool) -> dict:
+        """Env ``j``'s finished episode: reward, length, per-step terms and power, the tracking
+        errors after settling (NaN if it ended before), arm–body contact, the curriculum."""
         ep, t = self.episodes, int(self.steps[j])
         n = max(t, 1)
-        errs = ep.errors[j] / ep.n_err[j] if ep.n_err[j] else np.full(len(ERROR_NAMES), np.nan)
+        errs = ep.errors[j] / ep.n_err[j] if ep.n_err[j] else np.full(len(self.ERRORS), np.nan)
         return {
             "reward": float(ep.reward[j]),
             "length": t,
             "fell": fell,
             "terms": {k: float(v) / n for k, v in zip(self.reward.names, ep.terms[j])},
-            "errors": dict(zip(ERROR_NAMES, errs.tolist())),
+            "errors": dict(zip(self.ERRORS, errs.tolist())),
+            **self._more_errors(j, n),
             "power": float(ep.power[j]) / n,
             "arm_contact": bool(ep.arm_contact[j]),
-            "curriculum": self.lambda_c,
+            "curriculum": self._curriculum_value(),
         }
+
+    def _more_errors(self, j: int, steps: int) -> dict:
+        """Further error summaries of a subclass's episodes (none here)."""
+        return {}
+
+    def _curriculum_value(self) -> float:
+        return self.lambda_c
 
     def render(self):
         from pake.sim.render import render_frame

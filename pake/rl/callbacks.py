@@ -183,19 +183,19 @@ class TrainingCallback(RolloutThreads):
         rate = (self.num_timesteps - self.steps_iter) / max(now - self.t_iter, 1e-9)
         self.t_iter, self.steps_iter = now, self.num_timesteps
         s = self.summary()
-        lam = self.curriculum.factor  # the factor this rollout was collected with
+        factor = self.curriculum.factor  # λ_c, the factor this rollout was collected with
         # The first rollouts of a run hold only the episodes that ended early (falls): not worth a
         # curve point until the window has about one episode per env.
         plotted = s and len(self.episodes) >= min(self.training_env.num_envs, self.WINDOW)
         if plotted:
             for k, v in s.items():
                 self.logger.record(f"{'terms' if k.startswith('term_') else 'episode'}/{k}", v)
-        self.logger.record("train/curriculum", lam)
+        self.logger.record("train/curriculum", factor)
         self.logger.record("time/steps_per_s", rate)
         self.last_summary = {
             "steps": int(self.num_timesteps),
             "wall_s": round(self.wall_s, 1),
-            "curriculum": lam,
+            "curriculum": factor,
             "curriculum_level": self.level,
             **s,
         }

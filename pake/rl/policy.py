@@ -84,5 +84,5 @@ def zero_mean_actions(policy: ActorCriticPolicy) -> None:
     PyTorch's default init (SB3 keeps it without ``ortho_init``) gives a state-dependent mean of
     rms ≈ 0.16 instead, which for the HLC is a latent far enough from z = 0 to cost falls."""
     with torch.no_grad():
-        policy.action_net.weight.zero_()
-        policy.action_net.bias.zero_()
+        for param in policy.action_net.parameters():  # weight and bias
+            param.zero_()

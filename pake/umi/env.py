@@ -109,6 +109,8 @@ def pose_table(traj: PoseTrajectory, times: np.ndarray) -> tuple[np.ndarray, np.
 class UmiEnv(LLCEnv):
     """``num_envs`` robots in their own PyBullet worlds, one UMI policy acting on all joints."""
 
+    ERRORS = EE_ERRORS
+
     def __init__(self, spec: RobotSpec, cfg: UmiEnvConfig, render_mode: str | None = None, num_envs: int = 1):
         super().__init__(spec, cfg.llc_view(), render_mode, num_envs)
         self.umi, n = cfg, num_envs
@@ -124,7 +126,6 @@ class UmiEnv(LLCEnv):
         self.action_space = gym.spaces.Box(-cfg.action_clip, cfg.action_clip, (n_joints,), np.float32)
         self.actions = np.zeros((n, cfg.obs.action_history, n_joints))
         self.episodes.terms = np.zeros((n, len(self.reward.names)))
-        self.episodes.errors = np.zeros((n, len(EE_ERRORS)))
         self.err_all = np.zeros((n, len(EE_ERRORS)))  # EE errors summed over every step
         self.steps_ahead = target_steps(cfg.world.control_dt)
         self.horizon = self.max_steps + int(self.steps_ahead[-1]) + 1  # the table's control steps
@@ -210,20 +211,9 @@ class UmiEnv(LLCEnv):
         c = self.context
         return np.stack((position_error(c.ee_pos_h, c.cmd.ee_pos), orientation_error(c.ee_rot_h, c.cmd.ee_rot)), -1)
 
-    def _episode_summary(self, j: int, fell: bool) -> dict:
-        """The LLC's summary with UMI's errors: ``errors`` after settling (NaN if the episode ended
-        before), ``errors_all`` over every step; the σ level as ``curriculum``."""
-        ep, t = self.episodes, int(self.steps[j])
-        n = max(t, 1)
-        settled = ep.errors[j] / ep.n_err[j] if ep.n_err[j] else np.full(len(EE_ERRORS), np.nan)
-        return {
-            "reward": float(ep.reward[j]),
-            "length": t,
-            "fell": fell,
-            "terms": {k: float(v) / n for k, v in zip(self.reward.names, ep.terms[j])},
-            "errors": dict(zip(EE_ERRORS, settled.tolist())),
-            "errors_all": dict(zip(EE_ERRORS, (self.err_all[j] / n).tolist())),
-            "power": float(ep.power[j]) / n,
-            "arm_contact": bool(ep.arm_contact[j]),
-            "curriculum": self.sigma_level,
-        }
+    def _more_errors(self, j: int, steps: int) -> dict:
+        """UMI's EE errors over every step besides those after settling (``errors``)."""
+        return {"errors_all": dict(zip(EE_ERRORS, (self.err_all[j] / steps).tolist()))}
+
+    def _curriculum_value(self) -> float:
+        return self.sigma_level  # the σ level
