@@ -221,10 +221,14 @@ def _resume_state(
     """What this run continues from: the partial directory's checkpoint if there is one (an
     interrupted run), else ``resume_from`` or, with ``resume``, the longest compatible artifact."""
     assert stage.builder is not None
-    ckpt_path = stage.builder.dir / CHECKPOINT
+    ckpt_path, model_path = stage.builder.dir / CHECKPOINT, stage.builder.dir / MODEL_FILE
     if ckpt_path.exists():
         source = load_checkpoint(ckpt_path)
         stage.log(f"resuming from {CHECKPOINT} at step {source['step']}")
+        return source
+    if model_path.exists():  # killed while committing, after the checkpoint was removed
+        source = load_checkpoint(model_path)
+        stage.log(f"resuming from the finished {MODEL_FILE} at step {source['step']}")
         return source
     if resume_from is None and not resume:
         return None
@@ -314,10 +318,11 @@ def _commit(stage: StageRun, trainer: KnfTrainer, val: dict[str, float], data_ar
     """The model file, the metrics and the manifest; then the summary table."""
     assert stage.builder is not None
     out = stage.builder.dir
-    trainer.knf().save(out / MODEL_FILE, step=trainer.step, config=stage.config_dict)
-    (
-        out / CHECKPOINT
-    ).unlink()  # optimiser state: 2× the weights, not needed to use or (approximately) resume the model
+    # With the counters a rerun needs if it is killed from here to the commit (_resume_state).
+    counters = {"train_s": trainer.train_s, "nan_skipped": trainer.guard.skipped}
+    trainer.knf().save(out / MODEL_FILE, step=trainer.step, config=stage.config_dict, **counters)
+    # The optimiser state (2× the weights) is not needed to use or (approximately) resume the model.
+    (out / CHECKPOINT).unlink(missing_ok=True)
     metrics: dict[str, Any] = {
         "steps": trainer.step,
         "samples": trainer.step * trainer.cfg.batch,

@@ -261,7 +261,7 @@ def run_leg(opts: StageOptions, init_from: str | None = None) -> Artifact:
             if model.num_timesteps != state["num_timesteps"]:
                 raise PakeError(
                     f"{ck}: checkpoint is inconsistent (model at {model.num_timesteps:,} steps, state at "
-                    f"{state['num_timesteps']:,}); rerun without --resume"
+                    f"{state['num_timesteps']:,}); --force starts the run over"
                 )
             truncate_curve(root / CURVE_FILE, state["num_timesteps"])
             stage.log(f"resuming from step {state['num_timesteps']:,} ({state['wall_s']:.0f} s of training)")

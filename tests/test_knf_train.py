@@ -167,6 +167,30 @@ def test_interrupted_run_resumes_exactly(tmp_path, trained, data_root, dataset_i
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_a_run_killed_while_committing_keeps_its_finished_model(tmp_path, trained, data_root, dataset_id, monkeypatch):
+    """The checkpoint is removed before the commit; a kill in between leaves the model file, and
+    the rerun commits it instead of training from step 0."""
+    root = tmp_path / "store"
+    (root / "dataset").mkdir(parents=True)
+    os.symlink(data_root / "dataset" / dataset_id, root / "dataset" / dataset_id)
+
+    def killed(self, metrics):
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as m:
+        m.setattr(train_knf.StageRun, "commit", killed)
+        with pytest.raises(KeyboardInterrupt):
+            train(root, dataset_id)
+    (partial,) = (root / "knf").glob(".partial-*")
+    assert not (partial / train_knf.CHECKPOINT).exists() and (partial / train_knf.MODEL_FILE).exists()
+    again = train(root, dataset_id)
+    log = (again.path / "log.txt").read_text()
+    assert "resuming from the finished knf.safetensors at step 40" in log and "steps 40 → 40" in log
+    assert again.id == trained.id and again.metrics["train_s"] > 0
+    a, b = _state(again), _state(trained)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
 def test_resume_from_a_shorter_artifact(tmp_path, trained, data_root, dataset_id):
     longer = train(data_root, dataset_id, "steps=60", resume_from=trained.id)
     assert longer.manifest["metrics"]["steps"] == 60
