@@ -23,7 +23,7 @@ from pake.eval.metrics import summarize as stats
 from pake.llc.commands_file import load_commands
 from pake.llc.env import ERROR_NAMES, LLCEnv, LLCEnvConfig
 from pake.mdp.commands import Commands, CommandSampler
-from pake.mdp.curriculum import curriculum_progress
+from pake.mdp.curriculum import range_growth
 from pake.output_paths import check_writable_dir
 from pake.rl.frozen import FrozenPolicy
 from pake.robot import load_spec
@@ -158,8 +158,8 @@ def evaluate_llc(
         episodes = len(cmds)
     else:
         rng = np.random.default_rng(seed)
-        u = curriculum_progress(env_cfg.curriculum, curriculum)
-        cmds = [sampler.sample(rng, progress=u) for _ in range(episodes)]
+        u = range_growth(env_cfg.curriculum, curriculum)
+        cmds = [sampler.sample(rng, u=u) for _ in range(episodes)]
     items = [(i, seed * 100_003 + i, c) for i, c in enumerate(cmds)]
     jobs = [(llc_dir, robot, env_cfg, items[w::workers], 0) for w in range(workers) if items[w::workers]]
     console.print(f"evaluating llc {llc_id}: {episodes} episodes of {env_cfg.episode_s:.0f} s on {len(jobs)} worker(s)")

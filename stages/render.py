@@ -53,7 +53,7 @@ def _setup(llc_ref: str, store: ArtifactStore, robot: str, gui: bool, command: d
         cmd = Commands(vel=np.array(command["vel"]), base=np.array(command["base"]), arm=spec.nominal_arm.copy())
         sampler.set_ee_target(cmd)
     else:
-        cmd = sampler.sample(np.random.default_rng(seed), progress=1.0)
+        cmd = sampler.sample(np.random.default_rng(seed), u=1.0)
     return env, FrozenPolicy.load(art.path), cmd
 
 

@@ -14,7 +14,7 @@ from pake.kinematics.self_collision import ArmBodyCollision
 from pake.mdp import rewards as R
 from pake.mdp.commands import CommandRanges, Commands, CommandSampler, lerp_range
 from pake.mdp.context import FeetTimers, build_context
-from pake.mdp.curriculum import Curriculum, CurriculumConfig, curriculum_factor, curriculum_progress, passes_gate
+from pake.mdp.curriculum import Curriculum, CurriculumConfig, curriculum_factor, passes_gate, range_growth
 from pake.mdp.frames import quat_xyzw_to_matrix, rot_rp
 from pake.mdp.observations import History, ObservationBuilder, ObservationConfig
 from pake.mdp.terminations import TerminationConfig, fallen
@@ -262,7 +262,7 @@ def test_curriculum_factor_grows_monotonically_to_one():
     assert f[0] == pytest.approx(0.3)
     assert all(a < b for a, b in zip(f, f[1:]))
     assert f[-1] > 0.999
-    assert curriculum_progress(cfg, 0.3) == pytest.approx(0.0) and curriculum_progress(cfg, 1.0) == pytest.approx(1.0)
+    assert range_growth(cfg, 0.3) == pytest.approx(0.0) and range_growth(cfg, 1.0) == pytest.approx(1.0)
 
 
 def test_command_ranges_widen_to_the_paper_ranges():

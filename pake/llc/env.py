@@ -27,7 +27,7 @@ from pake import ranges
 from pake.eval.metrics import orientation_error, position_error
 from pake.mdp.commands import N_TORSO, CommandRanges, Commands, CommandSampler
 from pake.mdp.context import FeetTimers, StepContext, build_context
-from pake.mdp.curriculum import CurriculumConfig, curriculum_progress
+from pake.mdp.curriculum import CurriculumConfig, range_growth
 from pake.mdp.frames import quat_wxyz_to_matrix
 from pake.mdp.observations import ObservationBuilder, ObservationConfig
 from pake.mdp.randomization import RandomizationConfig, sample_randomization
@@ -218,7 +218,7 @@ class LLCEnv(gym.Env):
         if given:
             cmd = copy.deepcopy(given)
         else:
-            cmd = self.sampler.sample(rng, curriculum_progress(self.cfg.curriculum, self.lambda_c))
+            cmd = self.sampler.sample(rng, range_growth(self.cfg.curriculum, self.lambda_c))
         rand = sample_randomization(rng, self.cfg.randomization, len(self.robot.actuated))
         world = self.worlds[j]
         world.set_ground_friction(rand.ground_friction)

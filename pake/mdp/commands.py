@@ -1,7 +1,7 @@
 """Command sampling with a curriculum (paper Sec. III-C.2).
 
 c_vel = (vx, vy, wz) and c_base = (h, roll, pitch) are sampled at the start of an episode and
-held. Ranges grow with the curriculum progress u ∈ [0, 1] from a start box to the paper's full
+held. Ranges grow with the curriculum's range growth u ∈ [0, 1] from a start box to the paper's full
 ranges. The arm's nominal joints are sampled around the home posture (Sec. III-C.1); together
 with c_base they form the partial reference, whose FK gives the EE target in H.
 """
@@ -114,9 +114,10 @@ class CommandSampler:
         self.arm_high = spec.ref_high[N_TORSO:]
         self.body_check = ArmBodyCollision.from_spec(spec) if ranges.arm_avoid_body else None
 
-    def sample(self, rng: np.random.Generator, progress: float) -> Commands:
+    def sample(self, rng: np.random.Generator, u: float) -> Commands:
+        """One episode's commands with the ranges grown to ``u`` ∈ [0, 1] (start box → full)."""
         r = self.ranges
-        u = float(np.clip(progress, 0.0, 1.0))
+        u = float(np.clip(u, 0.0, 1.0))
         standing = rng.random() < r.standing_prob
         vel = np.zeros(3) if standing else np.array([rng.uniform(*lerp_range(x, u)) for x in (r.vx, r.vy, r.wz)])
         base = np.array([rng.uniform(*lerp_range(x, u)) for x in (r.height, r.roll, r.pitch)])

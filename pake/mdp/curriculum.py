@@ -38,8 +38,8 @@ def passes_gate(cfg: CurriculumConfig, tracking: float | None, fall_rate: float 
     return tracking >= cfg.gate_tracking and fall_rate <= cfg.gate_fall_rate
 
 
-def curriculum_progress(cfg: CurriculumConfig, lambda_c: float) -> float:
-    """Command-range progress u ∈ [0, 1] of a curriculum factor λ_c: the ranges widen with λ_c."""
+def range_growth(cfg: CurriculumConfig, lambda_c: float) -> float:
+    """How far the command ranges have grown, u ∈ [0, 1], at curriculum factor λ_c (they widen with λ_c)."""
     return (lambda_c - cfg.initial) / (1.0 - cfg.initial) if cfg.initial < 1.0 else 1.0
 
 
