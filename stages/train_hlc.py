@@ -15,18 +15,18 @@ only, and ``pake evaluate`` runs it at z = 0.
 
 With ``--ablation`` (what ``make hlc`` passes) stage 3 is the (−)HLC run followed by the HLC:
 the LLC that run fine-tuned at z = 0 (the same phases × llc_steps) is frozen and only the HLC
-half-phases run on it. PAKE, HLC-small and (−)HLC then share one
-fine-tuned LLC, so what Table I sets between them is the HLC's contribution alone, and the LLC
-fine-tuning is paid once instead of once per HLC (documented departure: the paper fine-tunes
-the LLC alongside the HLC; docs/hlc.md).
+half-phases run on it. PAKE, HLC-small and (−)HLC then share one fine-tuned LLC, so what Table I
+sets between them is the HLC's contribution alone, and the LLC fine-tuning is paid once instead
+of once per HLC (documented departure: the paper fine-tunes the LLC alongside the HLC;
+docs/hlc.md).
 
-Exploration: the HLC starts where (−)HLC stands. Its action layer starts at zero, so its
-initial mean action is 0 in every state, i.e. z = 0 (PyTorch's default init gave a
-state-dependent latent of rms ≈ 0.11, which made the untrained HLC worse than z = 0), and its
-initial std is small (``hlc_ppo.log_std_init``) with no entropy bonus to grow it: an exploration
-of std 0.61 in action space (latent std ≈ 0.37) shook the arm enough to raise the LLC's falls
-from 38 % to 50–56 %. Rerunning the same command continues after the
-last finished half-phase (with or without ``--resume``; only ``--force`` starts over).
+Exploration: the HLC starts where (−)HLC stands. Its action layer starts at zero, so its initial
+mean action is 0 in every state, i.e. z = 0 (PyTorch's default init gave a state-dependent
+latent of rms ≈ 0.11, which made the untrained HLC worse than z = 0), and its initial std is
+small (``hlc_ppo.log_std_init``) with no entropy bonus to grow it: an exploration of std 0.61 in
+action space (latent std ≈ 0.37) shook the arm enough to raise the LLC's falls from 38 % to
+50–56 %. Rerunning the same command continues after the last finished half-phase (with or
+without ``--resume``; only ``--force`` starts over).
 """
 
 from __future__ import annotations
