@@ -39,6 +39,7 @@ __all__ = ["PROFILES", "FlowConfig", "KnfConfig", "build_flow", "check_dataset",
 
 KIND = "knf"
 CHECKPOINT = "checkpoint.safetensors"
+METRICS_FILE = "metrics.json"
 LR_MAX = 2.5e-4  # NaN losses upstream at lr ≥ 5e-4 (docs/knf.md#learning-rate-and-schedule)
 # Config keys that may differ between a run and the one it resumes from (--resume).
 RESUMABLE_DIFF = {"steps", "val_every", "ckpt_every", "log_every", "max_nan_skips"}
@@ -228,6 +229,8 @@ def _resume_state(
         return source
     if model_path.exists():  # killed while committing, after the checkpoint was removed
         source = load_checkpoint(model_path)
+        metrics = json.loads((stage.builder.dir / METRICS_FILE).read_text())
+        source.update(train_s=metrics["train_s"], nan_skipped=metrics["nan_skipped"])
         stage.log(f"resuming from the finished {MODEL_FILE} at step {source['step']}")
         return source
     if resume_from is None and not resume:
@@ -318,11 +321,7 @@ def _commit(stage: StageRun, trainer: KnfTrainer, val: dict[str, float], data_ar
     """The model file, the metrics and the manifest; then the summary table."""
     assert stage.builder is not None
     out = stage.builder.dir
-    # With the counters a rerun needs if it is killed from here to the commit (_resume_state).
-    counters = {"train_s": trainer.train_s, "nan_skipped": trainer.guard.skipped}
-    trainer.knf().save(out / MODEL_FILE, step=trainer.step, config=stage.config_dict, **counters)
-    # The optimiser state (2× the weights) is not needed to use or (approximately) resume the model.
-    (out / CHECKPOINT).unlink(missing_ok=True)
+    trainer.knf().save(out / MODEL_FILE, step=trainer.step, config=stage.config_dict)
     metrics: dict[str, Any] = {
         "steps": trainer.step,
         "samples": trainer.step * trainer.cfg.batch,
@@ -333,7 +332,10 @@ def _commit(stage: StageRun, trainer: KnfTrainer, val: dict[str, float], data_ar
         "nan_skipped": trainer.guard.skipped,
         "val": val,
     }
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    (out / METRICS_FILE).write_text(json.dumps(metrics, indent=2) + "\n")
+    # The optimiser state (2× the weights) is not needed to use or (approximately) resume the
+    # model. A run killed from here to the commit resumes from the model and these metrics.
+    (out / CHECKPOINT).unlink(missing_ok=True)
     art = stage.commit(metrics)
     size = (art.path / MODEL_FILE).stat().st_size
     stage.console.print(
