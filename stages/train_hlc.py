@@ -42,6 +42,7 @@ import torch
 
 from pake.artifacts import Artifact, ArtifactStore
 from pake.artifacts.atomic import recover_dir, remove_dir, swap_dir, write_atomic
+from pake.artifacts.store import is_optional
 from pake.config import added_field, to_dict
 from pake.errors import PakeError
 from pake.hlc.env import HLCEnvConfig, SystemEnv
@@ -178,7 +179,7 @@ def check_llc_env(env: LLCEnvConfig, llc_art: Artifact) -> None:
 
 
 # Config the (−)HLC run shares with a run after it: the LLC it fine-tuned is this run's.
-ABLATION_SHARED = ("robot", "phases", "llc_steps", "order", "llc_ppo")
+ABLATION_SHARED = ("robot", "phases", "llc_steps", "llc_ppo")
 HLC_ONLY_ENV = ("latent_penalty",)  # shapes only the HLC's reward
 
 
@@ -194,7 +195,7 @@ def check_ablation(cfg: HLCTrainConfig, abl: Artifact, inputs: dict[str, Artifac
             raise PakeError(f"{where}: trained on {name} {theirs}, this run's {name} is {art.id}")
     ours = json.loads(json.dumps(to_dict(cfg)))  # as the manifest holds it (tuples as lists)
     env_theirs = {k: v for k, v in abl.config["env"].items() if k not in HLC_ONLY_ENV}
-    env_ours = {k: ours["env"][k] for k in env_theirs}
+    env_ours = {k: ours["env"].get(k) for k in env_theirs}
     bad = [k for k in ABLATION_SHARED if abl.config.get(k) != ours[k]] + ([] if env_theirs == env_ours else ["env"])
     if bad:
         raise PakeError(
@@ -316,7 +317,7 @@ def run(
         remove_dir(llc_dir)
         llc_dir.mkdir()
         for name in (*POLICY_FILES, TRAINING_TENSORS):
-            if name in POLICY_FILES or (start / name).is_file():  # a shipped (−)HLC may be inference-only
+            if not is_optional(name) or (start / name).is_file():  # a shipped (−)HLC may be inference-only
                 shutil.copy2(start / name, llc_dir / name)
     torch.set_num_threads(cfg.hlc_ppo.torch_threads)
     env_fn = functools.partial(make_system_env, cfg.robot, cfg.env, str(knf_art.path), str(store.root))

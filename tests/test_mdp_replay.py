@@ -4,8 +4,8 @@ The fixture (``tests/data/llc_replay.npz``) holds, per control step of two batch
 actions, the actor and critic observations, the reward and every weighted reward term, the
 terminations and the tracking errors. Replaying the recorded actions must reproduce every array
 exactly (``np.array_equal``; the float64 rewards, terms and errors to within 1e-12, since
-another CPU or NumPy build may round their last bit differently): a refactor of ``pake/mdp`` or of the LLC env that is meant to change
-no number is checked to change none. The trajectory crosses an episode end (reset mid-run), runs
+another CPU or NumPy build may round their last bit differently): a refactor of ``pake/mdp`` or
+of the LLC env that is meant to change no number is checked to change none. The trajectory crosses an episode end (reset mid-run), runs
 at a curriculum factor λ_c between λ_0 and 1, and replaces one env's partial reference mid-episode
 the way the HLC drives the LLC (``LLCEnv.set_reference``).
 
