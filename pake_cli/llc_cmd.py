@@ -130,23 +130,14 @@ def eval_llc(
     from rich.table import Table
 
     from pake.artifacts import ArtifactStore
-    from stages.eval_llc import evaluate_llc
+    from stages.eval_llc import LLCEvalConfig, evaluate_llc
 
     store = ArtifactStore(o.artifacts_root(artifacts_dir))
-    res = evaluate_llc(
-        llc,
-        store,
-        robot,
-        episodes,
-        seed or 0,
-        workers,
-        commands,
-        out_dir,
-        err,
-        curriculum,
-        arm_uniform_prob,
-        arm_avoid_body=arm_avoid_body,
-    )
+    cfg = LLCEvalConfig(
+        episodes=episodes, seed=seed or 0, workers=workers, commands_file=commands, out_dir=out_dir,
+        curriculum=curriculum, arm_uniform_prob=arm_uniform_prob, arm_avoid_body=arm_avoid_body,
+    )  # fmt: skip
+    res = evaluate_llc(llc, store, robot, cfg, err)
     if as_json:
         print(json.dumps(res))
         return

@@ -154,24 +154,27 @@ def evaluate_knf(knf: Knf, cfg: EvalKnfConfig, out_dir: Path, name: str) -> dict
         raw = knf.decode(z, rep.float(), clamp=False)
         clamped = raw.clamp(low, high)
         refined = knf.refine(clamped, rep.float(), cfg.refine, cfg.damping) if cfg.refine else clamped  # as decode()
+        cleared = knf.clear(refined, rep.float())  # as decode(..., clear=True)
         z_t = z[:n_t]
         entry = {"latent": mode, "scale": scale}
-        for variant, q in (("plain", clamped), (f"refine{cfg.refine}", refined)):
+        variants = (("plain", clamped, 0, False), (f"refine{cfg.refine}", refined, cfg.refine, False),
+                    (f"refine{cfg.refine}+clear", cleared, cfg.refine, True))  # fmt: skip
+        for variant, q, k, cl in variants:
             pos, rot = _errors(knf, q, rep)
             qn = knf.norm.x_from_q(q).reshape(cfg.n_poses, cfg.n_samples, knf.ref_dim)
-            k = cfg.refine if variant != "plain" else 0
             entry[variant] = {
                 "pos_mm": M.stats(pos),
                 "rot_deg": M.stats(rot),
-                "outside_limits_pct": 100 * M.outside_limits(raw if k == 0 else q, low, high),
+                "outside_limits_pct": 100 * M.outside_limits(raw if variant == "plain" else q, low, high),
                 **_self_collision(collides(q).reshape(cfg.n_poses, cfg.n_samples), clear),
                 "diversity": M.diversity(qn, blocks),
                 "ms_per_1000": _time_per_1000(
-                    lambda k=k, z_t=z_t: knf.decode(z_t, t_poses, refine=k), n_t, cfg.timing_repeats
+                    lambda k=k, cl=cl, z_t=z_t: knf.decode(z_t, t_poses, refine=k, clear=cl), n_t, cfg.timing_repeats
                 ),
             }
-            hist.setdefault(mode_name, {})["pos_mm" + ("_refined" if k else "")] = pos.numpy()
-            hist[mode_name]["rot_deg" + ("_refined" if k else "")] = rot.numpy()
+            if not cl:
+                hist.setdefault(mode_name, {})["pos_mm" + ("_refined" if k else "")] = pos.numpy()
+                hist[mode_name]["rot_deg" + ("_refined" if k else "")] = rot.numpy()
         entry["plain"]["outside_limits_note"] = "before clamping"
         result["modes"][mode_name] = entry
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import csv
 import json
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -107,34 +107,47 @@ def _ranges_label(curriculum: float) -> str:
     return f"uniform over the command ranges at curriculum factor {curriculum}"
 
 
-def evaluate_llc(
-    llc_ref: str,
-    store: ArtifactStore,
-    robot: str,
-    episodes: int,
-    seed: int,
-    workers: int,
-    commands_file: Path | None,
-    out_dir: Path | None,
-    console,
-    curriculum: float = 1.0,
-    arm_uniform_prob: float = 0.0,
-    arm_avoid_body: bool = False,
-) -> dict:
-    """``curriculum``: sample the commands from the ranges at this curriculum factor λ_c (1: the
+@dataclass
+class LLCEvalConfig:
+    """What ``pake eval-llc`` runs: how many seeded episodes, on how many workers, with which
+    commands, and where the report goes (None: the artifact root's ``eval-llc-<id>``).
+
+    ``curriculum``: sample the commands from the ranges at this curriculum factor λ_c (1: the
     paper's full ranges, the evaluation distribution; lower: how a policy does on the ranges it
     has been trained on so far). ``arm_uniform_prob``: the share of episodes with arm targets
     over the whole arm range (whatever the LLC was trained with, so that LLCs compare);
-    ``arm_avoid_body``: those targets are drawn clear of the body, as the KNF's dataset is."""
-    if episodes <= 0:
-        raise PakeError(f"--episodes {episodes}: expected a positive number")
-    if workers < 1:
-        raise PakeError(f"--workers {workers}: expected at least 1 worker process")
-    check_seed(seed, f"--seed {seed}")
-    if out_dir is not None:
-        check_writable_dir(out_dir, "--out")  # before the LLC is hashed and the episodes run
-    if not 0.0 <= arm_uniform_prob <= 1.0:
-        raise PakeError(f"--arm-uniform-prob {arm_uniform_prob}: expected a share in [0, 1]")
+    ``arm_avoid_body``: those targets are drawn clear of the body, as the KNF's dataset is.
+    ``commands_file``: the episodes' commands from a file instead (one episode each)."""
+
+    episodes: int = 200
+    seed: int = 0
+    workers: int = 2
+    commands_file: Path | None = None
+    out_dir: Path | None = None
+    curriculum: float = 1.0
+    arm_uniform_prob: float = 0.0
+    arm_avoid_body: bool = False
+
+    def check(self) -> None:
+        """The flags' ranges, before the LLC is hashed and the episodes run."""
+        if self.episodes <= 0:
+            raise PakeError(f"--episodes {self.episodes}: expected a positive number")
+        if self.workers < 1:
+            raise PakeError(f"--workers {self.workers}: expected at least 1 worker process")
+        check_seed(self.seed, f"--seed {self.seed}")
+        if self.out_dir is not None:
+            check_writable_dir(self.out_dir, "--out")
+        if not 0.0 <= self.arm_uniform_prob <= 1.0:
+            raise PakeError(f"--arm-uniform-prob {self.arm_uniform_prob}: expected a share in [0, 1]")
+
+
+def evaluate_llc(llc_ref: str, store: ArtifactStore, robot: str, cfg: LLCEvalConfig, console) -> dict:
+    """Run ``cfg``'s episodes with the LLC ``llc_ref`` (id or path) on ``robot``; returns the
+    summary that ``eval_llc.json`` holds, with the paths it wrote under ``outputs``."""
+    cfg.check()
+    episodes, seed, workers, curriculum = cfg.episodes, cfg.seed, cfg.workers, cfg.curriculum
+    commands_file, out_dir = cfg.commands_file, cfg.out_dir
+    arm_uniform_prob, arm_avoid_body = cfg.arm_uniform_prob, cfg.arm_avoid_body
     spec = load_spec(robot)
     llc = store.load(llc_ref, "llc")  # id or path, its files hash-checked
     note_other_robot(console, llc, spec, "llc")

@@ -93,6 +93,8 @@ class EvaluateConfig:
     lockstep: int = 16  # episodes a worker steps together (batched KNF decodes and inference)
     # One of TARGETS; "bezier" has no Table II or Fig. 5 (no one target per episode).
     targets: str = added_field("fixed")
+    # Decode-time clearance for every method that decodes the KNF (env.knf_clearance; docs/knf.md).
+    knf_clearance: bool = added_field(False)
     methods: tuple[str, ...] = SHORTHAND  # registry names; the first is the paired differences' reference
     # The report input each method runs, by position ("hlc", "hlc2", "llc", ...; set by --method):
     # empty means that every method runs the "hlc" input (--hlc).
@@ -178,6 +180,7 @@ def _method_env(art: Artifact, reference: HLCEnvConfig | None, cfg: EvaluateConf
         llc = from_dict(LLCEnvConfig, art.config["env"], source=source)
         env = dataclasses.replace(reference, llc=llc) if reference is not None else HLCEnvConfig(llc=llc)
     env.llc.episode_s, env.llc.settle_s = cfg.episode_s, cfg.settle_s
+    env.knf_clearance = env.knf_clearance or cfg.knf_clearance
     return env
 
 

@@ -48,13 +48,13 @@ from pake.errors import PakeError
 from pake.hlc.env import HLCEnvConfig, SystemEnv
 from pake.llc.env import LLCEnvConfig
 from pake.rl.callbacks import CHECKPOINT_DIR, curve_rows, load_checkpoint_state, truncate_curve
-from pake.rl.curves import plot_run
 from pake.rl.frozen import FrozenPolicy
 from pake.rl.policy_io import POLICY_FILES, POLICY_JSON, TRAINING_TENSORS, save_policy
 from pake.rl.ppo_config import PPOConfig
 from pake.rl.training import PPORunner, build_model, make_vec_env, resume_model
 from pake.robot import DEFAULT_SPEC, load_spec
-from stages.common import StageOptions, StageRun, resolve_config, shown, summary_table
+from stages.common import StageOptions, StageRun, resolve_config
+from stages.policy_stage import commit, open_run
 
 KIND = "hlc"
 # HLC-large is the paper's network (same as the LLC, Sec. III-D.1); HLC-small a quarter of it.
@@ -303,12 +303,10 @@ def run(
         stage.console.print(f"[green]hlc {stage.id} is up to date[/] ({done.path}); --force retrains it")
         return done
     # A rerun continues after the last finished half-phase whatever the flags; only --force starts over.
-    root = stage.begin(fresh=opts.force).dir
+    root = open_run(stage, started=lambda r: bool(_state(r)["done"]))
     state = _state(root)
-    if not state["done"] and not opts.force and (shipped := stage.shipped_partial()) is not None:
-        shutil.copytree(shipped, root, dirs_exist_ok=True)  # a long run continues across machines
-        state = _state(root)
-        stage.log(f"continuing the run shipped in {shown(shipped, stage.store)} after half-phases {state['done']}")
+    if state["done"]:
+        stage.log(f"half-phases done: {state['done']}")
     hlc_dir, llc_dir = root / "hlc", root / "llc"
     for d in (hlc_dir, llc_dir):  # a run killed mid-swap left the last saved set aside
         recover_dir(d)
@@ -327,9 +325,6 @@ def run(
             for part in cfg.parts(after_ablation="ablation" in inputs):
                 if f"{phase}:{part}" not in state["done"]:
                     summaries[part] = _half_phase(cfg, stage, root, state, phase, part, env_fn, progress)
-    remove_dir(root / CHECKPOINT_DIR)  # the saved policies supersede it
-    if list(root.glob("learning_curve*.csv")):
-        plot_run(root)
     metrics = {
         # HLC steps are ``decimation`` LLC steps each; counted here in LLC (simulation) steps.
         "env_steps": simulation_steps(cfg),
@@ -338,8 +333,5 @@ def run(
         "hlc": summaries.get("hlc", {}),
         "llc_finetune": summaries.get("llc", {}),
     }
-    art = stage.commit(metrics)
-    rows = {"artifact": str(art.path), "env steps": metrics["env_steps"], "wall time [s]": metrics["wall_s"]}
-    rows.update({f"hlc {k}": v for k, v in metrics["hlc"].items() if k.startswith("err_")})
-    stage.console.print(summary_table(f"train-hlc {art.id}", rows))
-    return art
+    rows = {f"hlc {k}": v for k, v in metrics["hlc"].items() if k.startswith("err_")}
+    return commit(stage, root, metrics, "train-hlc", rows)

@@ -12,33 +12,27 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import shutil
 from dataclasses import dataclass, field
 
-import torch
-
 from pake.artifacts import Artifact, ArtifactStore
-from pake.artifacts.atomic import remove_dir, write_atomic
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
 from pake.mdp.curriculum import Curriculum, passes_gate
-from pake.rl.callbacks import CHECKPOINT_DIR, CURVE_FILE, load_checkpoint_state, save_checkpoint, truncate_curve
-from pake.rl.curves import plot_run
-from pake.rl.policy_io import POLICY_JSON, save_policy
 from pake.rl.ppo_config import PPOConfig
-from pake.rl.training import PPORunner, build_model, make_vec_env, resume_model
 from pake.robot import DEFAULT_SPEC, load_spec
-from stages.common import (
-    StageOptions,
-    StageRun,
-    note_other_robot,
-    resolve_config,
-    shown,
-    summary_table,
+from stages.common import StageOptions, StageRun, note_other_robot, resolve_config
+from stages.policy_stage import (
+    PolicyTraining,
+    WarmStart,
+    commit,
+    finished_metrics,
+    open_run,
+    policy_run_started,
+    save_summary,
 )
 
 KIND = "llc"
-SUMMARY_FILE = "train_summary.json"  # written last: with the final policy, the run is finished
+LABEL = "train-llc"
 
 
 def locomotion_ppo() -> PPOConfig:
@@ -143,14 +137,6 @@ def curriculum_gate(env: LLCEnvConfig, summary: dict) -> bool:
     )
 
 
-def load_init_model(path, venv, tb_dir, ppo: PPOConfig, seed: int, init_id: str):
-    """The ``--init-from`` policy on this run's env, with this run's PPO settings."""
-    try:
-        return resume_model(path, venv, tb_dir, ppo, seed)
-    except PakeError as e:  # e.g. the observation/action layouts differ
-        raise PakeError(f"--init-from {init_id}: {e}") from None
-
-
 def make_env(robot: str, env_cfg: LLCEnvConfig, index: int) -> LLCEnv:
     return LLCEnv(load_spec(robot), env_cfg)
 
@@ -221,109 +207,26 @@ def run_leg(opts: StageOptions, init_from: str | None = None) -> Artifact:
     if (done := stage.existing() or stage.shipped()) is not None:
         stage.console.print(f"[green]llc {stage.id} is up to date[/] ({done.path}); --force retrains it")
         return done
-    # A rerun continues whatever it finds (its own partial run, or a shipped one); only --force
-    # starts over.
-    builder = stage.begin(fresh=opts.force)
-    root = builder.dir
+    root = open_run(stage, policy_run_started)
     if (finished := finished_metrics(root)) is not None:  # killed between the last save and the commit
         stage.log("the partial run had finished: committing it")
         return finish(stage, root, finished)
-    state = load_checkpoint_state(root)
-    if state is None and not opts.force and (shipped := stage.shipped_partial()) is not None:
-        shutil.copytree(shipped, root, dirs_exist_ok=True)
-        state = load_checkpoint_state(root)
-        stage.log(f"continuing the run shipped in {shown(shipped, stage.store)}")
-    if state is None:
-        stage.log(f"no checkpoint in the partial directory; starting from {'--init-from' if init else 'scratch'}")
-    torch.set_num_threads(cfg.ppo.torch_threads)
-    p = cfg.ppo
-    batch = p.n_envs * p.n_steps
-    ck = root / CHECKPOINT_DIR
-    warm = state is None and init is not None
-    if warm:
-        state = {
-            "num_timesteps": int(init.metrics["env_steps"]),
-            "wall_s": float(init.metrics.get("wall_s", 0.0)),
-            "curriculum_level": init.metrics.get("curriculum_level"),
-        }
-        policy = init.path
-        if (init.path / CURVE_FILE).exists():
-            shutil.copyfile(init.path / CURVE_FILE, root / CURVE_FILE)
-        stage.log(f"--init-from {init.id}: continuing its policy from step {state['num_timesteps']:,}")
-    else:
-        policy = ck
-    venv = make_vec_env(env_fn(cfg), p, cfg.seed, batch_fn(cfg))
-    try:
-        if warm:
-            model = load_init_model(policy, venv, root / "tb", p, cfg.seed, init.id)
-        elif state:
-            model = resume_model(policy, venv, root / "tb", p, cfg.seed)
-            if model.num_timesteps != state["num_timesteps"]:
-                raise PakeError(
-                    f"{ck}: checkpoint is inconsistent (model at {model.num_timesteps:,} steps, state at "
-                    f"{state['num_timesteps']:,}); --force starts the run over"
-                )
-            truncate_curve(root / CURVE_FILE, state["num_timesteps"])
-            stage.log(f"resuming from step {state['num_timesteps']:,} ({state['wall_s']:.0f} s of training)")
-        else:
-            (root / CURVE_FILE).unlink(missing_ok=True)
-            model = build_model(p, cfg.seed, venv, root / "tb")
-        done_steps = state["num_timesteps"] if state else 0
-        remaining = max(p.total_timesteps - done_steps, 0)
-        stage.log(
-            f"training {remaining:,} env steps: {p.n_envs} envs on {p.n_workers} workers, rollout {batch:,}, "
-            f"actor {list(p.pi)}, critic {list(p.vf)}"
-        )
-        curriculum = Curriculum(
-            cfg.env.curriculum,
-            gate=functools.partial(curriculum_gate, cfg.env),
-            level=state.get("curriculum_level") if state else 0,
-        )
-        with stage.progress() as progress:
-            runner = PPORunner(
-                model,
-                root,
-                p,
-                progress,
-                "llc_episode",
-                log=stage.log,
-                curriculum=curriculum,
-                wall_s0=state["wall_s"] if state else 0.0,
-            )
-            cb = runner.learn(
-                remaining, "train-llc", seed=cfg.seed + done_steps, continues=state is not None, total=p.total_timesteps
-            )
-        save_checkpoint(model, root, cb.wall_s, cb.level)
-        save_policy(model, venv, root, training=True)
-    finally:
-        venv.close()
+    training = PolicyTraining(
+        stage, cfg.ppo, cfg.seed, env_fn(cfg), batch_fn(cfg), LABEL, "llc_episode",
+        curriculum=lambda level: Curriculum(cfg.env.curriculum, functools.partial(curriculum_gate, cfg.env), level),
+    )  # fmt: skip
+    steps, cb, curriculum = training.train(root, WarmStart(init) if init else None)
     metrics = {
-        "env_steps": int(model.num_timesteps),
+        "env_steps": steps,
         "wall_s": round(cb.wall_s, 1),
         "curriculum": curriculum.factor,
         "curriculum_level": cb.level,
         **cb.summary(),
     }
-    write_atomic(root / SUMMARY_FILE, json.dumps(metrics, indent=2))
+    save_summary(root, metrics)
     return finish(stage, root, metrics)
 
 
-def finished_metrics(root) -> dict | None:
-    """The metrics of a run whose final policy and summary are saved (it is only left to commit)."""
-    try:
-        return json.loads((root / SUMMARY_FILE).read_text()) if (root / POLICY_JSON).is_file() else None
-    except (FileNotFoundError, json.JSONDecodeError):
-        return None
-
-
 def finish(stage: StageRun, root, metrics: dict) -> Artifact:
-    """Drop the checkpoint (the final policy supersedes it), plot the curve and commit. Every step
-    is safe to repeat, so a run killed anywhere in here is committed by the next rerun."""
-    remove_dir(root / CHECKPOINT_DIR)
-    if (root / CURVE_FILE).exists():
-        plot_run(root)
-    art = stage.commit(metrics)
-    rows = {"artifact": str(art.path), "env steps": metrics["env_steps"], "wall time [s]": metrics["wall_s"]}
-    rows.update({k: v for k, v in metrics.items() if k.startswith(("err_", "fall", "reward"))})
-    stage.console.print(summary_table(f"train-llc {art.id}", rows))
-    return art
+    rows = {k: v for k, v in metrics.items() if k.startswith(("err_", "fall", "reward"))}
+    return commit(stage, root, metrics, LABEL, rows)

@@ -287,13 +287,26 @@ def test_a_plain_rerun_continues_the_step_counter_and_curriculum(tmp_path, monke
     assert "resuming from step 128" in (art.path / "log.txt").read_text()
 
 
+def eval_llc(art, store: ArtifactStore, console, **settings) -> dict:
+    """``pake eval-llc`` of ``art`` on one worker, with these LLCEvalConfig settings."""
+    from stages.eval_llc import LLCEvalConfig, evaluate_llc
+
+    return evaluate_llc(art.id, store, str(SPEC.path), LLCEvalConfig(workers=1, **settings), console)
+
+
 def test_eval_llc_and_render_on_the_smoke_policy(smoke_llc, tmp_path):
-    from stages.eval_llc import evaluate_llc
+    from stages.eval_llc import LLCEvalConfig, evaluate_llc
     from stages.render import render_llc
 
     root, art = smoke_llc
     store = ArtifactStore(root)
-    res = evaluate_llc(art.id, store, str(SPEC.path), 2, 0, 1, None, tmp_path / "eval", Console(file=io.StringIO()))
+    res = evaluate_llc(
+        art.id,
+        store,
+        str(SPEC.path),
+        LLCEvalConfig(episodes=2, workers=1, out_dir=tmp_path / "eval"),
+        Console(file=io.StringIO()),
+    )
     assert res["episodes"] == 2
     assert set(res["errors"]) == {"vel_xy", "yaw_rate", "height", "roll", "pitch", "ref_ee_pos", "ref_ee_ori"}
     assert 0.0 <= res["fall_rate"] <= 1.0 and 0.0 <= res["arm_contact_rate"] <= 1.0
@@ -304,29 +317,29 @@ def test_eval_llc_and_render_on_the_smoke_policy(smoke_llc, tmp_path):
 
 
 def test_eval_llc_commands_file_and_bad_input(smoke_llc, tmp_path):
-    from stages.eval_llc import evaluate_llc
+    from stages.eval_llc import LLCEvalConfig, evaluate_llc
 
     root, art = smoke_llc
     store = ArtifactStore(root)
     quiet = Console(file=io.StringIO())
     good = tmp_path / "cmds.csv"
     good.write_text("vx,vy,wz,h,roll,pitch\n0.5,0,0,0.4,0,0\n-0.5,0.2,0.3,0.35,0.1,-0.1\n")
-    res = evaluate_llc(art.id, store, str(SPEC.path), 99, 0, 1, good, tmp_path / "e", quiet)
+    res = eval_llc(art, store, quiet, episodes=99, commands_file=good, out_dir=tmp_path / "e")
     assert res["episodes"] == 2
     missing = tmp_path / "missing.csv"
     missing.write_text("vx,vy,h,roll,pitch\n0.5,0,0.4,0,0\n")
     with pytest.raises(PakeError, match=r"--commands .*missing.csv: row 1 lacks column\(s\) \['wz'\]"):
-        evaluate_llc(art.id, store, str(SPEC.path), 1, 0, 1, missing, None, quiet)
+        eval_llc(art, store, quiet, episodes=1, commands_file=missing)
     out_of_range = tmp_path / "far.json"
     out_of_range.write_text(json.dumps([{"vx": 3.0, "vy": 0, "wz": 0, "h": 0.4, "roll": 0, "pitch": 0}]))
     with pytest.raises(PakeError, match=r"row 1 vx=3.0 is outside \[-1.0, 2.0\]"):
-        evaluate_llc(art.id, store, str(SPEC.path), 1, 0, 1, out_of_range, None, quiet)
+        eval_llc(art, store, quiet, episodes=1, commands_file=out_of_range)
     with pytest.raises(PakeError, match="not found"):
-        evaluate_llc("no-such-llc", store, str(SPEC.path), 1, 0, 1, None, None, quiet)
+        evaluate_llc("no-such-llc", store, str(SPEC.path), LLCEvalConfig(episodes=1, workers=1), quiet)
     with pytest.raises(PakeError, match="--episodes 0"):
-        evaluate_llc(art.id, store, str(SPEC.path), 0, 0, 1, None, None, quiet)
+        eval_llc(art, store, quiet, episodes=0)
     with pytest.raises(PakeError, match=r"--curriculum 1.5: expected λ_c in \[0.3, 1\]"):
-        evaluate_llc(art.id, store, str(SPEC.path), 1, 0, 1, None, None, quiet, curriculum=1.5)
+        eval_llc(art, store, quiet, episodes=1, curriculum=1.5)
 
 
 def test_eval_llc_at_a_curriculum_factor_samples_the_narrower_ranges(smoke_llc, tmp_path):
@@ -334,11 +347,9 @@ def test_eval_llc_at_a_curriculum_factor_samples_the_narrower_ranges(smoke_llc, 
     start box), the same seed drawing the same episodes."""
     import csv
 
-    from stages.eval_llc import evaluate_llc
-
     root, art = smoke_llc
     store, quiet = ArtifactStore(root), Console(file=io.StringIO())
-    res = evaluate_llc(art.id, store, str(SPEC.path), 6, 0, 1, None, tmp_path / "e", quiet, curriculum=0.3)
+    res = eval_llc(art, store, quiet, episodes=6, out_dir=tmp_path / "e", curriculum=0.3)
     assert "curriculum factor 0.3" in res["commands"]
     with open(tmp_path / "e" / "episodes.csv") as f:
         rows = list(csv.DictReader(f))
@@ -484,20 +495,19 @@ def test_init_from_continues_a_finished_llc(smoke_llc, tmp_path):
 
 def test_eval_llc_can_sample_arm_targets_over_the_whole_arm_range(smoke_llc, tmp_path):
     """--arm-uniform-prob 1 draws arm targets far from home; out-of-range shares are refused."""
-    from stages.eval_llc import evaluate_llc
 
     root, art = smoke_llc
     store, quiet = ArtifactStore(root), Console(file=io.StringIO())
-    res = evaluate_llc(art.id, store, str(SPEC.path), 4, 0, 1, None, tmp_path / "e", quiet, arm_uniform_prob=1.0)
+    res = eval_llc(art, store, quiet, episodes=4, out_dir=tmp_path / "e", arm_uniform_prob=1.0)
     assert res["arm_uniform_prob"] == 1.0
     with pytest.raises(PakeError, match="--arm-uniform-prob"):
-        evaluate_llc(art.id, store, str(SPEC.path), 4, 0, 1, None, tmp_path / "f", quiet, arm_uniform_prob=1.5)
+        eval_llc(art, store, quiet, episodes=4, out_dir=tmp_path / "f", arm_uniform_prob=1.5)
 
 
 def test_init_from_carries_an_llc_over_to_a_corrected_robot(smoke_llc, tmp_path):
     """An LLC trained on another version of the robot (here: a lighter trunk) continues on this
     one when the layouts match, with one line saying so; its evaluation on this robot works too."""
-    from stages.eval_llc import evaluate_llc
+    from stages.eval_llc import LLCEvalConfig, evaluate_llc
 
     robot = tmp_path / "robot"
     shutil.copytree(REPO / "robot_description", robot)
@@ -510,7 +520,13 @@ def test_init_from_carries_an_llc_over_to_a_corrected_robot(smoke_llc, tmp_path)
     assert art.metrics["env_steps"] == 512 and art.manifest["robot"]["hash"] == SPEC.hash
     assert "trained on another version of the robot" in o.console.file.getvalue()
     out = Console(file=io.StringIO(), width=200)
-    res = evaluate_llc(str(old.path), ArtifactStore(tmp_path), str(SPEC.path), 2, 0, 1, None, tmp_path / "e", out)
+    res = evaluate_llc(
+        str(old.path),
+        ArtifactStore(tmp_path),
+        str(SPEC.path),
+        LLCEvalConfig(episodes=2, workers=1, out_dir=tmp_path / "e"),
+        out,
+    )
     assert res["episodes"] == 2 and "another version of the robot" in out.file.getvalue()
 
 
@@ -556,7 +572,7 @@ def test_a_crafted_shipped_llc_with_pickle_payloads_runs_nothing(smoke_llc, tmp_
 
     from pake.artifacts.identity import MANIFEST_HASH, manifest_hash
     from pake.artifacts.store import file_sha256
-    from stages.eval_llc import evaluate_llc
+    from stages.eval_llc import LLCEvalConfig, evaluate_llc
 
     root, art = smoke_llc
     marker = tmp_path / "pwned"
@@ -578,7 +594,11 @@ def test_a_crafted_shipped_llc_with_pickle_payloads_runs_nothing(smoke_llc, tmp_
     assert got.id == art.id and not marker.exists()
     with pytest.raises(PakeError, match="old pickle-based format"):
         evaluate_llc(
-            got.id, ArtifactStore(tmp_path), str(SPEC.path), 2, 0, 1, None, tmp_path / "e", Console(file=io.StringIO())
+            got.id,
+            ArtifactStore(tmp_path),
+            str(SPEC.path),
+            LLCEvalConfig(episodes=2, workers=1, out_dir=tmp_path / "e"),
+            Console(file=io.StringIO()),
         )
     assert not marker.exists()
 

@@ -180,6 +180,11 @@ def load_stack(ref: str, artifacts_dir: str | Path) -> Stack:
         )
     knf_art = _knf_of(store, hlc, spec)
     env = from_dict(HLCEnvConfig, hlc.config["env"], source=f"hlc {hlc.path} config:")
+    if env.knf_clearance:
+        raise PakeError(
+            f"--hlc {ref}: trained with env.knf_clearance=true; the exported KNF decoder has no clearance "
+            "step (pake/knf/clearance.py), so the deployed stack would not be the trained one"
+        )
     where = f"knf {knf_art.id}"
     knf = Knf.from_state(Knf.read_state(knf_art.path / MODEL_FILE, where), spec, where)
     files = [f"{d}/{f}" for d in (HLC_DIR, LLC_DIR) for f in POLICY_FILES]

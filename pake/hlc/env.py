@@ -55,6 +55,9 @@ class HLCEnvConfig:
     # Scale of ‖z‖², a penalty in the HLC's r_neg (not the paper's; 0 = off): z = 0 is where the
     # (−)HLC stands, and the HLC leaves it only where the task reward pays for it (docs/hlc.md).
     latent_penalty: float = added_field(0.0)
+    # Decode-time clearance (not the paper's): a decoded reference whose arm is in the body is
+    # moved out of it along the EE pose's null space where the pose allows (pake/knf/clearance.py).
+    knf_clearance: bool = added_field(False)
     bezier_weights: tuple[float, float] = WEIGHT_RANGE
 
     def validate(self, key: str) -> None:
@@ -145,7 +148,7 @@ class SystemEnv(gym.Env):
         return latent_from_action(hlc_action, self.cfg)
 
     def decode(self, z: np.ndarray, pose: np.ndarray) -> np.ndarray:
-        return _decode_many(self.knf, z[None], pose[None])[0]
+        return _decode_many(self.knf, z[None], pose[None], self.cfg.knf_clearance)[0]
 
     def initial_reference(self, pose: np.ndarray) -> np.ndarray:
         """The partial reference an episode starts from (its arm's initial joints): the decode at
@@ -154,7 +157,7 @@ class SystemEnv(gym.Env):
 
     def references(self, rows: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """These envs' partial references for their coming LLC step, towards EE targets ``poses``."""
-        return _decode_many(self.knf, self.z[rows], poses)
+        return _decode_many(self.knf, self.z[rows], poses, self.cfg.knf_clearance)
 
     def trajectory(self, j: int = 0) -> PoseTrajectory:
         """Env ``j``'s EE target trajectory, drawn (or given) at its reset."""
@@ -345,8 +348,9 @@ class SystemEnv(gym.Env):
         self.llc.close()
 
 
-def _decode_many(knf, z: np.ndarray, poses: np.ndarray) -> np.ndarray:
+def _decode_many(knf, z: np.ndarray, poses: np.ndarray, clear: bool = False) -> np.ndarray:
     """KNF decode of a batch of (z, EE pose) pairs into float64 partial references."""
     with torch.no_grad():
-        q = knf.decode(torch.as_tensor(z, dtype=torch.float32), torch.as_tensor(poses, dtype=torch.float32))
+        z_t, p_t = torch.as_tensor(z, dtype=torch.float32), torch.as_tensor(poses, dtype=torch.float32)
+        q = knf.decode(z_t, p_t, clear=clear)
     return q.double().numpy()

@@ -15,6 +15,8 @@ import torch
 from pake.errors import PakeError
 from pake.kinematics import PartialChain
 from pake.kinematics.rotations import quat_to_matrix
+from pake.kinematics.self_collision import ArmBodyCollision
+from pake.knf.clearance import ClearanceConfig, clear_of_body
 from pake.knf.flow import KnfFlow
 from pake.knf.normalize import POSE_DIM, Normalizer
 from pake.knf.refine import refine as dls_refine
@@ -58,6 +60,7 @@ class Knf:
         self.latent_dim = flow.dim
         self.low = torch.tensor(normalizer.q_low, dtype=torch.float32)
         self.high = torch.tensor(normalizer.q_high, dtype=torch.float32)
+        self._arm_body: ArmBodyCollision | None = None  # built on the first clear=True decode
 
     # ---- persistence ----------------------------------------------------------------------
     def state(self, **extra) -> dict:
@@ -124,11 +127,19 @@ class Knf:
 
     @torch.no_grad()
     def decode(
-        self, z: torch.Tensor, pose: torch.Tensor, clamp: bool = True, refine: int = 0, damping: float = 1e-3
+        self,
+        z: torch.Tensor,
+        pose: torch.Tensor,
+        clamp: bool = True,
+        refine: int = 0,
+        damping: float = 1e-3,
+        clear: bool = False,
     ) -> torch.Tensor:
         """Latents (N, 12) and EE poses (N, 7) in H → partial references (N, 9) (docs/design.md order).
 
-        ``clamp`` clips to the spec's limits; ``refine=k`` runs k DLS steps (always within limits).
+        ``clamp`` clips to the spec's limits; ``refine=k`` runs k DLS steps (always within limits);
+        ``clear`` moves references whose arm is in the body out of it where the pose allows
+        (:mod:`pake.knf.clearance`; within limits too).
         """
         if z.ndim != 2 or z.shape[1] != self.latent_dim or pose.shape != (z.shape[0], POSE_DIM):
             raise PakeError(
@@ -139,6 +150,8 @@ class Knf:
         q = torch.cat([self.decode_rows(zc, pc, clamp=bool(clamp or refine)) for zc, pc in rows])
         if refine:
             q = self.refine(q, pose, refine, damping)
+        if clear:
+            q = self.clear(q.clamp(self.low, self.high), pose)
         return q
 
     def decode_rows(self, z: torch.Tensor, pose: torch.Tensor, clamp: bool = True) -> torch.Tensor:
@@ -154,6 +167,15 @@ class Knf:
             p_t, r_t = pose[:, :3].to(q.dtype), quat_to_matrix(pose[:, 3:].to(q.dtype))
         lo, hi = self.low.to(q.dtype), self.high.to(q.dtype)
         return dls_refine(self.chain, q, p_t, r_t, lo, hi, steps, damping).detach()
+
+    def clear(self, q: torch.Tensor, pose: torch.Tensor, cfg: ClearanceConfig = ClearanceConfig()) -> torch.Tensor:
+        """References moved clear of the body along the pose's null space (:mod:`pake.knf.clearance`)."""
+        if self._arm_body is None:
+            self._arm_body = ArmBodyCollision.from_spec(self.spec)
+        with torch.no_grad():
+            p_t, r_t = pose[:, :3].to(q.dtype), quat_to_matrix(pose[:, 3:].to(q.dtype))
+            lo, hi = self.low.to(q.dtype), self.high.to(q.dtype)
+            return clear_of_body(self.chain, self._arm_body, q, p_t, r_t, lo, hi, cfg)
 
     def sample(
         self,

@@ -125,15 +125,15 @@ def refine(
         return err, jac * w[:, None] * half  # rows weighted, columns in normalised joint units
 
     err, jn = linearise(q)
-    lam = torch.full((q.shape[0],), damping, dtype=q.dtype)
+    damp = torch.full((q.shape[0],), damping, dtype=q.dtype)
     for _ in range(steps):
-        dq = _solve(jn, err, lam) * half
+        dq = _solve(jn, err, damp) * half
         new = q + dq
         over = (new < low) | (new > high)
         if bool(over.any()):
             pinned = torch.where(over, new.clamp(low, high) - q, torch.zeros_like(q))
             rest = err - (jn @ (pinned / half).unsqueeze(-1)).squeeze(-1)
-            free = _solve(jn * (~over).unsqueeze(1), rest, lam) * half
+            free = _solve(jn * (~over).unsqueeze(1), rest, damp) * half
             new = q + pinned + torch.where(over, torch.zeros_like(q), free)
         new = new.clamp(low, high)
         err_new, jn_new = linearise(new)
@@ -141,5 +141,5 @@ def refine(
         q = torch.where(better[:, None], new, q)
         err = torch.where(better[:, None], err_new, err)
         jn = torch.where(better[:, None, None], jn_new, jn)
-        lam = torch.where(better, (lam * 0.1).clamp_min(damping), lam * 10.0)
+        damp = torch.where(better, (damp * 0.1).clamp_min(damping), damp * 10.0)
     return q

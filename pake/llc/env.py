@@ -114,6 +114,7 @@ class LLCEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
     ERRORS: tuple[str, ...] = ERROR_NAMES  # what tracking_errors() returns, column by column
+    EPISODE_KEY = "llc_episode"  # the info key of a finished episode's summary
 
     def __init__(self, spec: RobotSpec, cfg: LLCEnvConfig, render_mode: str | None = None, num_envs: int = 1):
         self.robot, self.cfg, self.render_mode, self.num_envs = spec, cfg, render_mode, num_envs
@@ -242,10 +243,10 @@ class LLCEnv(gym.Env):
 
     def step_batch(self, actions: np.ndarray):
         """Step every env with ``actions`` (num_envs, 12): batched observations, rewards,
-        terminated, truncated and one info dict per env (``llc_episode`` when its episode ends;
+        terminated, truncated and one info dict per env (:attr:`EPISODE_KEY` when its episode ends;
         envs are not reset here)."""
         a = np.clip(np.asarray(actions, dtype=np.float64), -self.cfg.action_clip, self.cfg.action_clip)
-        self.q_target[:, : self.n_legs] = leg_targets(a, self.robot.nominal_legs, self.cfg)
+        self._set_joint_targets(a)
         qd_prev = self.state.qd.copy()
         for j, world in enumerate(self.worlds):
             power = world.step(self.q_target[j], self._arm_gravity_ff(world))
@@ -253,17 +254,26 @@ class LLCEnv(gym.Env):
         self.feet.update(self.state.foot_contact, self.cfg.world.control_dt)
         self.actions[:, 1:] = self.actions[:, :-1]
         self.actions[:, 0] = a
+        self.steps += 1
+        self._commands_now()
         self._context_now = ctx = self._context(qd_prev)
         self.obs.update(ctx, a, self.rngs, self.noise_scale)
         reward, terms = self.reward.weighted(ctx)
-        self.steps += 1
         terminated = fallen(ctx, self.cfg.terminations)
         truncated = (self.steps >= self.max_steps) & ~terminated
         self._record(reward, terms)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         for j in map(int, np.flatnonzero(terminated | truncated)):
-            infos[j]["llc_episode"] = self._episode_summary(j, bool(terminated[j]))
+            infos[j][self.EPISODE_KEY] = self._episode_summary(j, bool(terminated[j]))
         return self.observation_batch(), reward, terminated, truncated, infos
+
+    # ---- what a subclass changes (pake/umi/env.py) ----------------------------------------
+    def _set_joint_targets(self, a: np.ndarray) -> None:
+        """The policy's actions as PD targets: the LLC moves the legs, the arm follows its reference."""
+        self.q_target[:, : self.n_legs] = leg_targets(a, self.robot.nominal_legs, self.cfg)
+
+    def _commands_now(self) -> None:
+        """The commands of the step just taken (the LLC's hold for the whole episode)."""
 
     # ---- internals --------------------------------------------------------------------
     def _context(self, qd_prev: np.ndarray) -> StepContext:

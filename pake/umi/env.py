@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, cast
+from typing import cast
 
 import gymnasium as gym
 import numpy as np
@@ -36,7 +36,7 @@ from pake.mdp.frames import quat_wxyz_to_matrix
 from pake.mdp.observations import ObservationConfig
 from pake.mdp.randomization import RandomizationConfig
 from pake.mdp.rewards import Reward, RewardConfig
-from pake.mdp.terminations import TerminationConfig, fallen
+from pake.mdp.terminations import TerminationConfig
 from pake.robot import RobotSpec
 from pake.sim.world import WorldConfig
 from pake.umi.curriculum import SigmaCurriculum, sigmas, top_level
@@ -110,6 +110,7 @@ class UmiEnv(LLCEnv):
     """``num_envs`` robots in their own PyBullet worlds, one UMI policy acting on all joints."""
 
     ERRORS = EE_ERRORS
+    EPISODE_KEY = EPISODE_KEY
 
     def __init__(self, spec: RobotSpec, cfg: UmiEnvConfig, render_mode: str | None = None, num_envs: int = 1):
         super().__init__(spec, cfg.llc_view(), render_mode, num_envs)
@@ -163,41 +164,23 @@ class UmiEnv(LLCEnv):
         )
         return super().reset_env(j, options={"commands": start})
 
-    def step_batch(self, actions: np.ndarray):
-        """Step every env with ``actions`` (num_envs, 18): batched observations, rewards,
-        terminated, truncated and one info dict per env (``umi_episode`` when its episode ends;
-        envs are not reset here)."""
-        a = np.clip(np.asarray(actions, dtype=np.float64), -self.cfg.action_clip, self.cfg.action_clip)
+    # ---- the LLC env's step with all 18 joints acting and a target per step ------------------
+    def _set_joint_targets(self, a: np.ndarray) -> None:
+        """One end-to-end policy: every joint's PD target is the nominal posture plus its action."""
         self.q_target[:] = self.q_nominal + self.cfg.action_scale * a
-        qd_prev = self.state.qd.copy()
-        for j, world in enumerate(self.worlds):
-            power = world.step(self.q_target[j], self._arm_gravity_ff(world))
-            world.state_into(self.state, j, power)
-        self.feet.update(self.state.foot_contact, self.cfg.world.control_dt)
-        self.actions[:, 1:] = self.actions[:, :-1]
-        self.actions[:, 0] = a
-        self.steps += 1
-        self._targets_now()
-        self._context_now = ctx = self._context(qd_prev)
-        self.obs.update(ctx, a, self.rngs, self.noise_scale)
-        reward, terms = self.reward.weighted(ctx)
-        terminated = fallen(ctx, self.cfg.terminations)
-        truncated = (self.steps >= self.max_steps) & ~terminated
-        self.err_all += self.tracking_errors()
-        self._record(reward, terms)
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        for j in map(int, np.flatnonzero(terminated | truncated)):
-            infos[j][EPISODE_KEY] = self._episode_summary(j, bool(terminated[j]))
-        return self.observation_batch(), reward, terminated, truncated, infos
 
-    # ---- targets and errors -------------------------------------------------------------
-    def _targets_now(self) -> None:
+    def _commands_now(self) -> None:
         """Each env's target at its current step becomes its EE command (what the reward reads)."""
         k = np.minimum(self.steps, self.horizon - 1)
         rows = np.arange(self.num_envs)
         self.cmd.ee_pos[:] = self.target_pos[rows, k]
         self.cmd.ee_rot[:] = self.target_rot[rows, k]
 
+    def _record(self, reward: np.ndarray, terms: np.ndarray) -> None:
+        self.err_all += self.tracking_errors()
+        super()._record(reward, terms)
+
+    # ---- targets and errors -------------------------------------------------------------
     def relative_targets(self) -> np.ndarray:
         """(num_envs, K, 9): the targets of :data:`pake.umi.observations.TARGET_TIMES` ahead of
         each env's current step, relative to its current EE pose (the actor's target block)."""
