@@ -205,6 +205,6 @@ def run(opts: StageOptions, knf_ref: str, out_dir: Path | None = None) -> tuple[
     store = ArtifactStore(opts.artifacts_dir)
     knf = Knf.load(knf_ref, opts.artifacts_dir, spec)
     path = Path(knf_ref)
-    name = path.stem if path.is_file() else store.resolve(knf_ref, "knf").name
+    name = path.stem if path.is_file() else store.load(knf_ref, "knf", deep=False).id  # also a shipped one
     out_dir = out_dir or store.root / "reports" / name / "eval-knf"
     return evaluate_knf(knf, cfg, out_dir, name), out_dir

@@ -242,3 +242,16 @@ def test_cli_names_the_method_flag(monkeypatch, capsys, tmp_path):
     code, _, err = run_main(monkeypatch, capsys, "evaluate", "--artifacts-dir", tmp_path)
     assert code == 1
     error_line(err, "--hlc", "--method")
+
+
+def test_knf_clearance_reaches_every_method_env_and_is_off_by_default(tmp_path):
+    """``--set knf_clearance=true`` turns on decode-time clearance in the env of every method,
+    over what its artifact was trained with; without it the artifact's setting stands."""
+    knf = fake(tmp_path, "knf", inputs={"dataset": fake(tmp_path, "dataset")})
+    llc = fake(tmp_path, "llc")
+    hlc = fake(tmp_path, "hlc", inputs={"knf": knf, "llc": llc})
+    trained_clear = fake(tmp_path, "hlc", "env.knf_clearance=true", inputs={"knf": knf, "llc": llc})
+    for clear, art, expected in ((False, hlc, False), (True, hlc, True), (False, trained_clear, True)):
+        cfg = evaluate.EvaluateConfig(knf_clearance=clear)
+        assert evaluate._method_env(art, None, cfg).knf_clearance is expected
+    assert hlc.id != trained_clear.id  # the field is part of the id once set

@@ -245,7 +245,7 @@ def test_eval_knf_cli_json(pake, tmp_path, trained, data_root):
     result = json.loads(stdout)
     assert set(result["modes"]) == {"z0", "gauss0.75", "tanh0.7"}
     for entry in result["modes"].values():
-        for variant in ("plain", "refine3"):
+        for variant in ("plain", "refine3", "refine3+clear"):
             e = entry[variant]
             assert {"mean", "median", "p90"} <= set(e["pos_mm"]) and {"mean", "median", "p90"} <= set(e["rot_deg"])
             assert set(e["diversity"]) == {"torso", "arm"} and e["ms_per_1000"] > 0
@@ -253,6 +253,9 @@ def test_eval_knf_cli_json(pake, tmp_path, trained, data_root):
             assert 0.0 <= e["self_collision_pct_clear_poses"] <= 100.0
         assert entry["refine3"]["outside_limits_pct"] == 0.0
         assert entry["refine3"]["pos_mm"]["median"] < entry["plain"]["pos_mm"]["median"]
+        # Clearance only moves references out of the body, never into it, and keeps their poses.
+        assert entry["refine3+clear"]["self_collision_pct"] <= entry["refine3"]["self_collision_pct"]
+        assert entry["refine3+clear"]["outside_limits_pct"] == 0.0
     assert result["modes"]["z0"]["plain"]["diversity"]["arm"] == 0.0
     assert result["modes"]["z0"]["stability"]["deterministic"] is True
     assert json.loads((out / "eval_knf.json").read_text()) == result

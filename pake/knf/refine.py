@@ -10,6 +10,8 @@ them, so refined references stay within limits.
 
 from __future__ import annotations
 
+import functools
+
 import torch
 from torch.func import jvp, vmap
 
@@ -26,14 +28,28 @@ def _vee_skew(w: torch.Tensor) -> torch.Tensor:
     )
 
 
-def _axis_angle_matrix(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
-    """Rodrigues: (3,) unit axis, (N,) angles → (N, 3, 3)."""
-    x, y, z = axis
+def _axis_angle_matrix(k: torch.Tensor, kk: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    """Rodrigues: the axis's cross-product matrix K and K², (N,) angles → (N, 3, 3)."""
     c, s = torch.cos(angle), torch.sin(angle)
-    k = torch.tensor([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]], dtype=angle.dtype)
-    kk = k @ k
     eye = torch.eye(3, dtype=angle.dtype)
     return eye + s[:, None, None] * k + (1.0 - c)[:, None, None] * kk
+
+
+@functools.lru_cache(maxsize=32)
+def _chain_constants(
+    chain: PartialChain, dtype: torch.dtype
+) -> tuple[list[tuple[torch.Tensor, ...]], torch.Tensor, torch.Tensor]:
+    """Per joint (origin xyz, origin rotation, axis, K, K²), then the tool's xyz and rotation, as
+    tensors of ``dtype``: built once per chain, not on every call (most of the cost at small batches)."""
+    joints = []
+    for j in chain.joints:
+        axis = torch.tensor(j.axis, dtype=dtype)
+        x, y, z = axis
+        k = torch.tensor([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]], dtype=dtype)
+        joints.append(
+            (torch.tensor(j.origin_xyz, dtype=dtype), torch.tensor(j.origin_rot, dtype=dtype), axis, k, k @ k)
+        )
+    return joints, torch.tensor(chain.tool_xyz, dtype=dtype), torch.tensor(chain.tool_rot, dtype=dtype)
 
 
 def pose_jacobian(chain: PartialChain, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -48,10 +64,10 @@ def pose_jacobian(chain: PartialChain, q: torch.Tensor) -> tuple[torch.Tensor, t
     rot = torch.eye(3, dtype=dtype).expand(n, 3, 3)
     pos = torch.zeros((n, 3), dtype=dtype)
     axes, origins, prismatic, cols = [], [], [], []
-    for j in chain.joints:
-        pos = pos + rot @ torch.tensor(j.origin_xyz, dtype=dtype)
-        rot = rot @ torch.tensor(j.origin_rot, dtype=dtype)
-        axis = torch.tensor(j.axis, dtype=dtype)
+    constants, tool_xyz, tool_rot = _chain_constants(chain, dtype)
+    for j, (xyz, r0, axis, k, kk) in zip(chain.joints, constants):
+        pos = pos + rot @ xyz
+        rot = rot @ r0
         a = rot @ axis
         axes.append(a)
         origins.append(pos)
@@ -61,9 +77,9 @@ def pose_jacobian(chain: PartialChain, q: torch.Tensor) -> tuple[torch.Tensor, t
         if j.kind == "prismatic":
             pos = pos + a * qi[:, None]
         else:
-            rot = rot @ _axis_angle_matrix(axis, qi)
-    pos = pos + rot @ torch.tensor(chain.tool_xyz, dtype=dtype)
-    rot = rot @ torch.tensor(chain.tool_rot, dtype=dtype)
+            rot = rot @ _axis_angle_matrix(k, kk, qi)
+    pos = pos + rot @ tool_xyz
+    rot = rot @ tool_rot
     jac = torch.zeros((n, 6, q.shape[1]), dtype=dtype)
     for a, o, pri, col in zip(axes, origins, prismatic, cols):
         if pri:
