@@ -35,10 +35,11 @@ def _axis_angle_matrix(k: torch.Tensor, kk: torch.Tensor, angle: torch.Tensor) -
     return eye + s[:, None, None] * k + (1.0 - c)[:, None, None] * kk
 
 
+Constants = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
+
+
 @functools.lru_cache(maxsize=32)
-def _chain_constants(
-    chain: PartialChain, dtype: torch.dtype
-) -> tuple[list[tuple[torch.Tensor, ...]], torch.Tensor, torch.Tensor]:
+def _chain_constants(chain: PartialChain, dtype: torch.dtype) -> tuple[list[Constants], torch.Tensor, torch.Tensor]:
     """Per joint (origin xyz, origin rotation, axis, K, K²), then the tool's xyz and rotation, as
     tensors of ``dtype``: built once per chain, not on every call (most of the cost at small batches)."""
     joints = []
