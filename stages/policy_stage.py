@@ -1,9 +1,10 @@
 """What the trained PPO stages (train-llc, train-umi, train-hlc) share around the runner.
 
 One resume protocol for all three: a run works in its partial directory and a killed run is
-continued by rerunning its command (only ``--force`` starts over). A partial directory that holds
-nothing yet takes a partial run of the same id shipped with the repository, so a long training
-continues across machines. A policy goes on from the run's own checkpoint, else from the policy
+continued by rerunning its command (only ``--force`` starts over). A partial directory whose run
+has not started (each stage says what that means: no checkpoint or final policy; train-hlc: no
+finished half-phase) takes a partial run of the same id shipped with the repository, so a long
+training continues across machines. A policy goes on from the run's own checkpoint, else from the policy
 it warm-starts from, else from scratch; the commit is safe to repeat.
 """
 

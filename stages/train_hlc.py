@@ -43,7 +43,7 @@ import torch
 from pake.artifacts import Artifact, ArtifactStore
 from pake.artifacts.atomic import recover_dir, remove_dir, swap_dir, write_atomic
 from pake.artifacts.store import is_optional
-from pake.config import added_field, to_dict
+from pake.config import added_field, from_dict, to_dict
 from pake.errors import PakeError
 from pake.hlc.env import HLCEnvConfig, SystemEnv
 from pake.llc.env import LLCEnvConfig
@@ -194,9 +194,12 @@ def check_ablation(cfg: HLCTrainConfig, abl: Artifact, inputs: dict[str, Artifac
         if theirs != art.id:
             raise PakeError(f"{where}: trained on {name} {theirs}, this run's {name} is {art.id}")
     ours = json.loads(json.dumps(to_dict(cfg)))  # as the manifest holds it (tuples as lists)
-    env_theirs = {k: v for k, v in abl.config["env"].items() if k not in HLC_ONLY_ENV}
-    env_ours = {k: ours["env"].get(k) for k in env_theirs}
-    bad = [k for k in ABLATION_SHARED if abl.config.get(k) != ours[k]] + ([] if env_theirs == env_ours else ["env"])
+    # A manifest leaves out added fields at their defaults: compare whole envs, defaults filled in.
+    theirs = to_dict(from_dict(HLCEnvConfig, abl.config["env"], source=f"{where} config:"))
+    env_theirs = {k: v for k, v in json.loads(json.dumps(theirs)).items() if k not in HLC_ONLY_ENV}
+    env_ours = {k: v for k, v in ours["env"].items() if k not in HLC_ONLY_ENV}
+    env_bad = sorted(k for k in env_theirs.keys() | env_ours.keys() if env_theirs.get(k) != env_ours.get(k))
+    bad = [k for k in ABLATION_SHARED if abl.config.get(k) != ours[k]] + [f"env.{k}" for k in env_bad]
     if bad:
         raise PakeError(
             f"{where}: trained with other {bad[0]} settings than this run (set them equal with --set {bad[0]}=…)"

@@ -212,7 +212,7 @@ def run_leg(opts: StageOptions, init_from: str | None = None) -> Artifact:
         stage.log("the partial run had finished: committing it")
         return finish(stage, root, finished)
     training = PolicyTraining(
-        stage, cfg.ppo, cfg.seed, env_fn(cfg), batch_fn(cfg), LABEL, "llc_episode",
+        stage, cfg.ppo, cfg.seed, env_fn(cfg), batch_fn(cfg), LABEL, LLCEnv.EPISODE_KEY,
         curriculum=lambda level: Curriculum(cfg.env.curriculum, functools.partial(curriculum_gate, cfg.env), level),
     )  # fmt: skip
     steps, cb, curriculum = training.train(root, WarmStart(init) if init else None)

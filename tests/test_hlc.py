@@ -310,6 +310,14 @@ def test_an_hlc_after_the_ablation_trains_only_the_hlc_on_its_frozen_llc(pipelin
     assert (art.path / "hlc" / "policy.safetensors").is_file() and not art.verify()
     with pytest.raises(PakeError, match=r"--ablation .*other phases settings"):
         train_hlc.run(opts(root, "phases=2"), knf.id, llc.id, ablation_ref=ablation.id)
+    # An added env field at its default is absent from the (−)HLC's manifest, and still compared.
+    with pytest.raises(PakeError, match=r"--ablation .*other env\.knf_clearance settings"):
+        train_hlc.run(opts(root, "env.knf_clearance=true"), knf.id, llc.id, ablation_ref=ablation.id)
+    # The HLC's own reward terms may differ.
+    train_hlc.check_ablation(
+        train_hlc.resolve_config(train_hlc.HLCTrainConfig, train_hlc.PROFILES, opts(root, "env.latent_penalty=1")),
+        ablation, {"knf": knf, "llc": llc},
+    )  # fmt: skip
     with pytest.raises(PakeError, match=r"--ablation .*not a \(−\)HLC run"):
         train_hlc.run(opts(root), knf.id, llc.id, ablation_ref=hlc.id)
     with pytest.raises(PakeError, match=r"a \(−\)HLC run fine-tunes its own LLC"):

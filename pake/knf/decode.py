@@ -139,7 +139,7 @@ class Knf:
 
         ``clamp`` clips to the spec's limits; ``refine=k`` runs k DLS steps (always within limits);
         ``clear`` moves references whose arm is in the body out of it where the pose allows
-        (:mod:`pake.knf.clearance`; within limits too).
+        (:mod:`pake.knf.clearance`); like ``refine`` it implies ``clamp``.
         """
         if z.ndim != 2 or z.shape[1] != self.latent_dim or pose.shape != (z.shape[0], POSE_DIM):
             raise PakeError(

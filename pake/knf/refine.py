@@ -42,6 +42,11 @@ Constants = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.
 def _chain_constants(chain: PartialChain, dtype: torch.dtype) -> tuple[list[Constants], torch.Tensor, torch.Tensor]:
     """Per joint (origin xyz, origin rotation, axis, K, K²), then the tool's xyz and rotation, as
     tensors of ``dtype``: built once per chain, not on every call (most of the cost at small batches)."""
+    with torch.inference_mode(False):  # cached tensors must serve calls outside inference mode too
+        return _build_constants(chain, dtype)
+
+
+def _build_constants(chain: PartialChain, dtype: torch.dtype) -> tuple[list[Constants], torch.Tensor, torch.Tensor]:
     joints = []
     for j in chain.joints:
         axis = torch.tensor(j.axis, dtype=dtype)

@@ -242,7 +242,7 @@ class LLCEnv(gym.Env):
         return {k: v[j] for k, v in self.observation_batch().items()}, {}
 
     def step_batch(self, actions: np.ndarray):
-        """Step every env with ``actions`` (num_envs, 12): batched observations, rewards,
+        """Step every env with ``actions`` (num_envs, action dim): batched observations, rewards,
         terminated, truncated and one info dict per env (:attr:`EPISODE_KEY` when its episode ends;
         envs are not reset here)."""
         a = np.clip(np.asarray(actions, dtype=np.float64), -self.cfg.action_clip, self.cfg.action_clip)
