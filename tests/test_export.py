@@ -142,6 +142,18 @@ def test_cli_refuses_bad_input(exported, tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "a").exists() and not (tmp_path / "b" / DEPLOY_JSON).exists()
 
 
+def test_an_hlc_trained_with_decode_time_clearance_is_refused(exported, tmp_path, monkeypatch, capsys):
+    """The exported KNF decoder has no clearance step: such a stack would not be the trained one."""
+    root, knf, llc = exported["root"], exported["knf"], exported["llc"]
+    policies = {f"{d}/{f}": (exported["hlc"].path / d / f).read_bytes() for d in ("hlc", "llc") for f in POLICY_FILES}
+    clear = fake(root, "hlc", "env.knf_clearance=true", inputs={"knf": knf, "llc": llc}, files=policies)
+    code, _, err = run_main(
+        monkeypatch, capsys, "export", "--hlc", clear.id, "--out", tmp_path / "c", "--artifacts-dir", root
+    )
+    assert code == 1 and error_line(err, "env.knf_clearance=true", "no clearance")
+    assert not (tmp_path / "c").exists()
+
+
 def test_a_shipped_hlc_and_its_knf_are_found_in_pretrained(exported, tmp_path):
     """An hlc artifact shipped in ``pretrained/`` (any directory name), with its KNF shipped beside
     it, exports by id from a store that holds neither."""
