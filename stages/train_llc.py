@@ -89,7 +89,7 @@ PROFILES = {
 # continues the 32 M LLC on Unitree's current Aliengo (heavier trunk, rotors, rated joints,
 # configured friction, arm–body contact) with three episodes in four reaching over the whole arm
 # range, where the 32 M LLC fell most.
-# Leg 4 of the 2020 robot (its evaluations: artifacts/pretrained/llc-local-aliengo2020.eval).
+# Leg 4 of the 2020 robot (its evaluations: docs/llc.md#results).
 PREVIOUS_ROBOT_LLC = "local-fbc6e7c82c"
 LEGS: dict[str, list[dict]] = {
     "local": [
