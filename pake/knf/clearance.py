@@ -68,7 +68,7 @@ def clear_of_body(
 ) -> torch.Tensor:
     """References (N, dof) with those whose arm is in the body moved clear where the pose allows."""
     n_torso = q.shape[1] - len(check.arm_joints)
-    rows = torch.nonzero(check.check(q[:, n_torso:].float())).squeeze(1)
+    rows = torch.nonzero(check.check_reference(q)).squeeze(1)
     if len(rows) == 0 or cfg.steps == 0:
         return q
     qs, p_t, r_t = q[rows], p_target[rows], r_target[rows]
@@ -96,7 +96,7 @@ def clear_of_body(
         moved = refine(chain, (qs + dq * half).clamp(low, high), p_t, r_t, low, high, steps=2)
         qs = torch.where(active[:, None], moved, qs)
     pos1, ori1 = _pose_error(chain, qs, p_t, r_t)
-    ok = ~check.check(qs[:, n_torso:].float()) & (pos1 <= pos0 + cfg.slack_m) & (ori1 <= ori0 + cfg.slack_rad)
+    ok = ~check.check_reference(qs) & (pos1 <= pos0 + cfg.slack_m) & (ori1 <= ori0 + cfg.slack_rad)
     out = q.clone()
     out[rows[ok]] = qs[ok]
     return out

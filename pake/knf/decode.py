@@ -147,11 +147,11 @@ class Knf:
                 f"got {tuple(z.shape)} and {tuple(pose.shape)}"
             )
         rows = zip(z.float().split(DECODE_CHUNK), pose.split(DECODE_CHUNK))
-        q = torch.cat([self.decode_rows(zc, pc, clamp=bool(clamp or refine)) for zc, pc in rows])
+        q = torch.cat([self.decode_rows(zc, pc, clamp=bool(clamp or refine or clear)) for zc, pc in rows])
         if refine:
             q = self.refine(q, pose, refine, damping)
         if clear:
-            q = self.clear(q.clamp(self.low, self.high), pose)
+            q = self.clear(q, pose)
         return q
 
     def decode_rows(self, z: torch.Tensor, pose: torch.Tensor, clamp: bool = True) -> torch.Tensor:
@@ -163,19 +163,22 @@ class Knf:
 
     def refine(self, q: torch.Tensor, pose: torch.Tensor, steps: int, damping: float = 1e-3) -> torch.Tensor:
         """k DLS steps towards ``pose`` within limits (see :mod:`pake.knf.refine`)."""
-        with torch.no_grad():
-            p_t, r_t = pose[:, :3].to(q.dtype), quat_to_matrix(pose[:, 3:].to(q.dtype))
-        lo, hi = self.low.to(q.dtype), self.high.to(q.dtype)
-        return dls_refine(self.chain, q, p_t, r_t, lo, hi, steps, damping).detach()
+        return dls_refine(self.chain, q, *self._targets(q, pose), steps, damping).detach()
 
     def clear(self, q: torch.Tensor, pose: torch.Tensor, cfg: ClearanceConfig = ClearanceConfig()) -> torch.Tensor:
         """References moved clear of the body along the pose's null space (:mod:`pake.knf.clearance`)."""
         if self._arm_body is None:
             self._arm_body = ArmBodyCollision.from_spec(self.spec)
         with torch.no_grad():
+            return clear_of_body(self.chain, self._arm_body, q, *self._targets(q, pose), cfg)
+
+    def _targets(
+        self, q: torch.Tensor, pose: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Target positions and rotations of (N, 7) poses, and the limits, in ``q``'s dtype."""
+        with torch.no_grad():
             p_t, r_t = pose[:, :3].to(q.dtype), quat_to_matrix(pose[:, 3:].to(q.dtype))
-            lo, hi = self.low.to(q.dtype), self.high.to(q.dtype)
-            return clear_of_body(self.chain, self._arm_body, q, p_t, r_t, lo, hi, cfg)
+        return p_t, r_t, self.low.to(q.dtype), self.high.to(q.dtype)
 
     def sample(
         self,
