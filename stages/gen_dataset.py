@@ -244,6 +244,9 @@ def run(opts: StageOptions, workers: int = 1, shard: str | None = None) -> Artif
         return None
 
     all_markers = [markers[s] for s in range(plan.n_shards)]
+    known = {rel: h for m in all_markers for rel, h in m["files"].items()}
+    if stray := ds.remove_stray_files(root, set(known)):
+        stage.log(f"removed {len(stray)} unfinished write(s) left by an interrupted run: {', '.join(stray)}")
     stats = ds.aggregate_stats(all_markers)
     rejection = stats.get(ds.REJECTION_KEY, {})
     share = rejection.get("rejected_share")
@@ -259,7 +262,6 @@ def run(opts: StageOptions, workers: int = 1, shard: str | None = None) -> Artif
         "self_collision_rejected_share": share,
         "stats": stats,
     }
-    known = {rel: h for m in all_markers for rel, h in m["files"].items()}
     art = stage.commit(metrics, known_hashes=known)
     size = sum((art.path / r).stat().st_size for r in art.manifest["files"])
     stage.console.print(

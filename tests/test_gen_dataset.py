@@ -161,6 +161,22 @@ def test_a_damaged_shard_in_a_partial_build_is_regenerated(tmp_path, reference, 
     assert data_hashes(art) == data_hashes(reference)
 
 
+def test_a_chunk_write_killed_midway_leaves_nothing_in_the_artifact(tmp_path, reference):
+    """zarr writes a chunk to a temporary ``<chunk>.<uuid>.partial`` and renames it; a writer
+    killed in between leaves that file behind, and the finished artifact must not carry it."""
+    assert make_dataset(tmp_path, shard="0/2") is None
+    partial = ArtifactStore(tmp_path).partial_dir("dataset", reference.id)
+    chunk = chunk_file(partial, "q", 1)
+    chunk.parent.mkdir(parents=True, exist_ok=True)
+    leftover = chunk.with_name(f"{chunk.name}.ae314a885b6c4f50b5d9f3412e3a4a28.partial")
+    leftover.write_bytes(b"half a chunk")
+    log = io.StringIO()
+    art = make_dataset(tmp_path, log=log)
+    assert "removed 1 unfinished write(s)" in log.getvalue()
+    assert art.verify() == []
+    assert data_hashes(art) == data_hashes(reference)
+
+
 # ---- (c) data correctness -------------------------------------------------------------------
 def test_pose_is_the_fk_of_q_and_values_are_in_range(reference):
     spec = load_spec()

@@ -85,6 +85,20 @@ def _array(group: zarr.Group, name: str) -> zarr.Array:
     return found
 
 
+def remove_stray_files(root: Path, chunks: set[str]) -> list[str]:
+    """Delete every file in the store that is neither zarr metadata nor one of ``chunks`` (paths
+    relative to the artifact), and return their paths. A writer killed mid-chunk leaves zarr's
+    temporary ``*.partial`` file behind; the finished artifact must hold exactly its data."""
+    stray = [
+        f.relative_to(root).as_posix()
+        for f in sorted((root / ZARR_DIR).rglob("*"))
+        if f.is_file() and f.name != "zarr.json" and f.relative_to(root).as_posix() not in chunks
+    ]
+    for rel in stray:
+        (root / rel).unlink()
+    return stray
+
+
 def marker_path(root: Path, shard: int) -> Path:
     return root / SHARD_DIR / f"{shard:05d}.json"
 
