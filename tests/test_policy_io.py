@@ -49,14 +49,14 @@ class _Env:
         self.cls = Env
 
 
-def make_model(seed: int = 0):
+def make_model(seed: int = 0, **ppo_overrides):
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     from pake.rl.training import build_model
 
     env_cls = _Env().cls
     venv = VecNormalize(DummyVecEnv([env_cls, env_cls]), norm_obs=True, norm_reward=True, clip_obs=10.0)
-    ppo = PPOConfig(n_envs=2, n_steps=32, batch_size=32, n_epochs=2, pi=(16, 8), vf=(16, 8))
+    ppo = PPOConfig(n_envs=2, n_steps=32, batch_size=32, n_epochs=2, pi=(16, 8), vf=(16, 8), **ppo_overrides)
     return build_model(ppo, seed, venv, None), venv, ppo
 
 
@@ -145,3 +145,41 @@ def test_damaged_files_are_one_line_errors(trained, tmp_path):
     (p / POLICY_JSON).write_text(json.dumps(meta))
     with pytest.raises(PakeError, match="do not fit the network"):
         FrozenPolicy.load(p)
+
+
+def test_gsde_noise_is_held_between_redraws_and_its_policy_round_trips(tmp_path):
+    """With ``use_sde`` the exploration noise is a fixed linear map of the actor's features until
+    it is redrawn (so the same observation gets the same noisy action), and the saved policy,
+    whose log_std is a (features × actions) matrix, loads for inference and for training."""
+    from pake.rl.training import resume_model
+
+    model, venv, ppo = make_model(use_sde=True, sde_sample_freq=4)
+    model.learn(128)
+    policy = model.policy
+    assert policy.log_std.shape == (8, 3)
+    obs = {
+        k: torch.as_tensor(np.random.default_rng(2).normal(0, 1, (2, n)), dtype=torch.float32)
+        for k, n in (("actor", 5), ("critic", 7))
+    }
+    policy.reset_noise(2)
+    with torch.no_grad():
+        a1, a2 = policy(obs)[0], policy(obs)[0]
+        policy.reset_noise(2)
+        a3 = policy(obs)[0]
+        mean = policy.get_distribution(obs).mode()
+    assert torch.equal(a1, a2) and not torch.equal(a1, a3) and not torch.equal(a1, mean)
+    save_policy(model, venv, tmp_path, training=True)
+    assert json.loads((tmp_path / POLICY_JSON).read_text())["net"]["sde"] is True
+    frozen = FrozenPolicy.load(tmp_path)
+    np.testing.assert_array_equal(
+        frozen({k: v.numpy() for k, v in obs.items()}),
+        FrozenPolicy(policy, venv)({k: v.numpy() for k, v in obs.items()}),
+    )
+    _, venv2, _ = make_model(seed=3, use_sde=True, sde_sample_freq=4)
+    again = resume_model(tmp_path, venv2, None, ppo, seed=3)
+    assert torch.equal(again.policy.log_std, policy.log_std)
+
+
+def test_gsde_sample_frequency_is_checked():
+    with pytest.raises(PakeError, match="sde_sample_freq=0"):
+        PPOConfig(use_sde=True, sde_sample_freq=0).validate("hlc_ppo")

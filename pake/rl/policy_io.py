@@ -82,7 +82,7 @@ def save_policy(model, venv, directory: Path, training: bool = True) -> None:
         "format": FORMAT,
         "observation": {k: int(s.shape[0]) for k, s in obs_space.spaces.items()},
         "action": {"low": act_space.low.tolist(), "high": act_space.high.tolist()},
-        "net": {"pi": list(model.policy._pi), "vf": list(model.policy._vf)},
+        "net": {"pi": list(model.policy._pi), "vf": list(model.policy._vf), "sde": bool(model.use_sde)},
         "normalizer": {
             "keys": list(venv.obs_rms),
             "count": {k: float(r.count) for k, r in venv.obs_rms.items()},
@@ -144,8 +144,9 @@ def load_actor(directory: Path):
     meta = read_meta(d)
     tensors = _tensors(d / POLICY_TENSORS)
     obs_space, act_space = spaces_of(meta)
-    policy = AsymmetricActorCriticPolicy(
-        obs_space, act_space, lambda _: 0.0, pi=meta["net"]["pi"], vf=meta["net"]["vf"]
+    net = meta["net"]
+    policy = AsymmetricActorCriticPolicy(  # gSDE's log_std is a matrix: the network must match it
+        obs_space, act_space, lambda _: 0.0, pi=net["pi"], vf=net["vf"], use_sde=bool(net.get("sde", False))
     )
     weights = {k: v for k, v in tensors.items() if not k.startswith(NORM)}
     _load_weights(policy, weights, d, actor_only=True)

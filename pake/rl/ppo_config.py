@@ -41,6 +41,12 @@ class PPOConfig:
     # the main process computes the other half's actions. Same data, different interleaving, so
     # a run's figures differ from a serial one's: off for the runs it would change.
     overlap: bool = added_field(False)
+    # Generalised state-dependent exploration (SB3's gSDE, Raffin et al. 2022): the action noise
+    # is a linear map of the actor's last features, its matrix redrawn every ``sde_sample_freq``
+    # steps (-1: once per rollout), so exploration is correlated in time instead of fresh at every
+    # step. ``log_std_init`` then sets the map's entries, not the action std. Rollouts are serial.
+    use_sde: bool = added_field(False)
+    sde_sample_freq: int = added_field(-1)
 
     def validate(self, key: str) -> None:
         """Range checks before any env starts (``key``: where this config sits, e.g. ``ppo``)."""
@@ -48,6 +54,8 @@ class PPOConfig:
                      "torch_threads"):  # fmt: skip
             ranges.at_least(f"{key}.{name}", getattr(self, name), 1)
         ranges.at_least(f"{key}.n_workers", self.n_workers, 0)
+        if self.sde_sample_freq < -1 or self.sde_sample_freq == 0:
+            raise PakeError(f"{key}.sde_sample_freq={self.sde_sample_freq}: expected -1 (once per rollout) or >= 1")
         if (self.n_envs * self.n_steps) % self.batch_size:
             raise PakeError(
                 f"{key}.batch_size={self.batch_size}: must divide the rollout size n_envs × n_steps = "

@@ -60,6 +60,8 @@ def build_model(ppo: PPOConfig, seed: int, venv, tb_dir: Path | None, zero_mean:
         vf_coef=ppo.vf_coef,
         max_grad_norm=ppo.max_grad_norm,
         target_kl=ppo.target_kl,
+        use_sde=ppo.use_sde,
+        sde_sample_freq=ppo.sde_sample_freq,
         policy_kwargs={"pi": ppo.pi, "vf": ppo.vf, "log_std_init": ppo.log_std_init},
         tensorboard_log=str(tb_dir) if tb_dir is not None else None,
         seed=seed,
