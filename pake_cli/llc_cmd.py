@@ -147,7 +147,7 @@ def eval_llc(
     )
     for col in ("error", "unit", "mean ± std", "median", "p90"):
         table.add_column(col)
-    for k, s in res["errors"].items():
+    for k, s in [*res["errors"].items(), ("vel_xy drift ‖mean‖", res["vel_xy_drift"])]:
         if s["mean"] is None:
             table.add_row(k, s["unit"], "n/a", "", "")
             continue

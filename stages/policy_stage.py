@@ -33,7 +33,7 @@ from pake.rl.callbacks import (
 from pake.rl.curves import plot_run
 from pake.rl.policy_io import POLICY_JSON, save_policy
 from pake.rl.ppo_config import PPOConfig
-from pake.rl.training import PPORunner, build_model, make_vec_env, resume_model
+from pake.rl.training import PPORunner, RunOutput, build_model, make_vec_env, resume_model
 from stages.common import StageRun, shown, summary_table
 
 SUMMARY_FILE = "train_summary.json"  # written last: with the final policy, the run is finished
@@ -117,7 +117,7 @@ class PolicyTraining:
             curriculum = self.curriculum(state.get("curriculum_level") if state else 0)
             with self.stage.progress() as progress:
                 runner = PPORunner(
-                    model, root, p, progress, self.episode_key, log=log, curriculum=curriculum,
+                    model, p, RunOutput(root, progress, log=log), self.episode_key, curriculum=curriculum,
                     wall_s0=float(state["wall_s"]) if state else 0.0,
                 )  # fmt: skip
                 # A continued run draws fresh episodes: PPO re-seeds the env with the saved seed otherwise.

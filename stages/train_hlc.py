@@ -51,7 +51,7 @@ from pake.rl.callbacks import CHECKPOINT_DIR, curve_rows, load_checkpoint_state,
 from pake.rl.frozen import FrozenPolicy
 from pake.rl.policy_io import POLICY_FILES, POLICY_JSON, TRAINING_TENSORS, save_policy
 from pake.rl.ppo_config import PPOConfig
-from pake.rl.training import PPORunner, build_model, make_vec_env, resume_model
+from pake.rl.training import PPORunner, RunOutput, build_model, make_vec_env, resume_model
 from pake.robot import DEFAULT_SPEC, load_spec
 from stages.common import StageOptions, StageRun, resolve_config
 from stages.policy_stage import commit, open_run
@@ -264,10 +264,8 @@ def _half_phase(cfg: HLCTrainConfig, stage: StageRun, root: Path, state: dict, p
             model = resume_model(llc_dir if part == "llc" else hlc_dir, venv, root / "tb", p, cfg.seed)
         else:
             model = build_model(p, cfg.seed, venv, root / "tb", zero_mean=True)  # z = 0 in every state
-        runner = PPORunner(
-            model, root, p, progress, "hlc_episode", log=stage.log, curve=curve.name,
-            wall_s0=float(saved["wall_s"]) if saved else 0.0, checkpoint_tag={"half_phase": key},
-        )  # fmt: skip
+        out = RunOutput(root, progress, log=stage.log, curve=curve.name, checkpoint_tag={"half_phase": key})
+        runner = PPORunner(model, p, out, "hlc_episode", wall_s0=float(saved["wall_s"]) if saved else 0.0)
         cb = runner.learn(
             steps - done, f"phase{phase + 1}-{part}", seed=seed + done, continues=bool(saved), total=steps
         )

@@ -345,7 +345,7 @@ def test_a_half_phase_killed_midway_continues_from_its_checkpoint(pipeline, tmp_
 
     def interrupt_third_hlc_iteration(self):
         orig(self)
-        if self.runner.checkpoint_tag == {"half_phase": "0:hlc"}:
+        if self.runner.out.checkpoint_tag == {"half_phase": "0:hlc"}:
             calls["n"] += 1
             if calls["n"] == 3:
                 raise KeyboardInterrupt

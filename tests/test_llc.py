@@ -310,10 +310,36 @@ def test_eval_llc_and_render_on_the_smoke_policy(smoke_llc, tmp_path):
     assert res["episodes"] == 2
     assert set(res["errors"]) == {"vel_xy", "yaw_rate", "height", "roll", "pitch", "ref_ee_pos", "ref_ee_ori"}
     assert 0.0 <= res["fall_rate"] <= 1.0 and 0.0 <= res["arm_contact_rate"] <= 1.0
+    assert res["vel_xy_drift"]["unit"] == "m/s"
     for name in ("eval_llc.json", "episodes.csv", "episode0.png"):
         assert (tmp_path / "eval" / name).is_file()
     gif = render_llc(art.id, store, str(SPEC.path), tmp_path / "a.gif", 0.3, 10, 0, None)
     assert gif.is_file() and gif.stat().st_size > 1000
+
+
+def test_velocity_drift_is_the_norm_of_the_mean_settled_velocity_error(smoke_llc):
+    """The episode's drift, ‖mean(v_xy − v*_xy)‖ over the settled steps, recomputed by hand from
+    the context of every step; it is at most the mean error ‖v_xy − v*_xy‖ (triangle inequality)."""
+    from pake.config import from_dict
+    from pake.rl.frozen import FrozenPolicy
+
+    _, art = smoke_llc
+    cfg = replace(from_dict(LLCEnvConfig, art.config["env"], source="test"), episode_s=3.0)
+    env, policy = LLCEnv(SPEC, cfg), FrozenPolicy.load(art.path)
+    obs, _ = env.reset(seed=4)
+    errors, ep = [], None
+    while ep is None:
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        if env.steps[0] > env.settle_steps:
+            c = env.context
+            errors.append(c.lin_vel_h[0, :2] - c.cmd.vel[0, :2])
+        ep = info.get(LLCEnv.EPISODE_KEY)
+    env.close()
+    errors = np.array(errors)
+    assert len(errors) == ep["length"] - env.settle_steps
+    assert ep["vel_xy_drift"] == pytest.approx(np.linalg.norm(errors.mean(0)), rel=1e-9)
+    assert ep["vel_xy_drift"] <= ep["errors"]["vel_xy"] + 1e-12
+    assert ep["errors"]["vel_xy"] == pytest.approx(np.linalg.norm(errors, axis=1).mean(), rel=1e-9)
 
 
 def test_eval_llc_commands_file_and_bad_input(smoke_llc, tmp_path):

@@ -100,6 +100,7 @@ class _Episodes:
         self.n_err = np.zeros(n, dtype=np.int64)
         self.terms = np.zeros((n, n_terms))  # weighted reward terms, in Reward.names order
         self.arm_contact = np.zeros(n, dtype=bool)  # the arm touched the body in this episode
+        self.vel_xy_error = np.zeros((n, 2))  # Σ (v_xy − v*_xy) in H over the settled steps
 
     def reset(self, j: int) -> None:
         self.reward[j] = self.power[j] = 0.0
@@ -107,6 +108,7 @@ class _Episodes:
         self.n_err[j] = 0
         self.terms[j] = 0.0
         self.arm_contact[j] = False
+        self.vel_xy_error[j] = 0.0
 
 
 class LLCEnv(gym.Env):
@@ -322,6 +324,8 @@ class LLCEnv(gym.Env):
         if settled.any():
             ep.errors += np.where(settled[:, None], self.tracking_errors(), 0.0)
             ep.n_err += settled
+            c = self.context
+            ep.vel_xy_error += np.where(settled[:, None], c.lin_vel_h[:, :2] - c.cmd.vel[:, :2], 0.0)
 
     def _episode_summary(self, j: int, fell: bool) -> dict:
         """Env ``j``'s finished episode: reward, length, per-step terms and power, the tracking
@@ -329,12 +333,16 @@ class LLCEnv(gym.Env):
         ep, t = self.episodes, int(self.steps[j])
         n = max(t, 1)
         errs = ep.errors[j] / ep.n_err[j] if ep.n_err[j] else np.full(len(self.ERRORS), np.nan)
+        # The planar velocity error's steady part, ‖mean(v_xy − v*_xy)‖: a drift the policy does
+        # not correct (its actor does not observe the base velocity), as against oscillation.
+        drift = float(np.linalg.norm(ep.vel_xy_error[j] / ep.n_err[j])) if ep.n_err[j] else float("nan")
         return {
             "reward": float(ep.reward[j]),
             "length": t,
             "fell": fell,
             "terms": {k: float(v) / n for k, v in zip(self.reward.names, ep.terms[j])},
             "errors": dict(zip(self.ERRORS, errs.tolist())),
+            "vel_xy_drift": drift,
             **self._more_errors(j, n),
             "power": float(ep.power[j]) / n,
             "arm_contact": bool(ep.arm_contact[j]),

@@ -147,9 +147,9 @@ class TrainingCallback(RolloutThreads):
         # The previous rollout has been trained on: a checkpoint now is a consistent state.
         r = self.runner
         if self.iteration > self.start_iteration and self.iteration % r.ppo.checkpoint_every == 0:
-            save_checkpoint(self.model, r.root, self.wall_s, self.level, r.checkpoint_tag)
-            if r.log is not None and self.last_summary:
-                r.log(f"step {self.num_timesteps:,}: {self.last_desc}", echo=False)
+            save_checkpoint(self.model, r.out.root, self.wall_s, self.level, r.out.checkpoint_tag)
+            if r.out.log is not None and self.last_summary:
+                r.out.log(f"step {self.num_timesteps:,}: {self.last_desc}", echo=False)
         self.training_env.env_method("set_curriculum", self.curriculum.factor)
         super()._on_rollout_start()
 
@@ -203,10 +203,10 @@ class TrainingCallback(RolloutThreads):
         if plotted:
             self._append_curve(self.last_summary)
         self.last_desc = desc = progress_text(rate, s)
-        self.runner.progress.update(self.task, completed=self.num_timesteps, rate=desc)
+        self.runner.out.progress.update(self.task, completed=self.num_timesteps, rate=desc)
 
     def _append_curve(self, row: dict) -> None:
-        path = self.runner.root / self.runner.curve
+        path = self.runner.out.root / self.runner.out.curve
         new = not path.exists()
         fields = list(row)
         if not new:  # keep the columns of the file being continued

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
@@ -84,29 +85,37 @@ def resume_model(directory: Path, venv, tb_dir: Path | None, ppo: PPOConfig, see
     return model
 
 
+@dataclass
+class RunOutput:
+    """Where a PPO run writes and how it reports: its directory (checkpoints and the learning
+    curve ``curve`` in it), the progress display, the stage's log, and a tag every checkpoint's
+    state.json carries (the HLC stage's half-phase)."""
+
+    root: Path
+    progress: Progress
+    log: Callable[..., None] | None = None
+    curve: str = CURVE_FILE
+    checkpoint_tag: dict | None = None
+
+
 class PPORunner:
-    """A stage's PPO training run (rsl_rl's ``OnPolicyRunner`` shape): the model, where the run
-    writes (checkpoints, learning curve, log), how it reports, and the curriculum it drives.
+    """A stage's PPO training run (rsl_rl's ``OnPolicyRunner`` shape): the model and its PPO
+    settings, where it writes (:class:`RunOutput`), the per-episode info it reads
+    (``episode_key``), the curriculum it drives and the wall time it continues from.
     :meth:`learn` trains for more steps and may be called again (the HLC stage's phases)."""
 
     def __init__(
         self,
         model,
-        root: Path,
         ppo: PPOConfig,
-        progress: Progress,
+        out: RunOutput,
         episode_key: str,
-        log: Callable[..., None] | None = None,
-        curve: str = CURVE_FILE,
         curriculum: Curriculum | None = None,
         wall_s0: float = 0.0,
-        checkpoint_tag: dict | None = None,
     ):
-        self.model, self.root, self.ppo, self.progress = model, root, ppo, progress
-        self.episode_key, self.log, self.curve = episode_key, log, curve
+        self.model, self.ppo, self.out, self.episode_key = model, ppo, out, episode_key
         self.curriculum = curriculum or Curriculum()
         self.wall_s0 = wall_s0
-        self.checkpoint_tag = checkpoint_tag  # written into every checkpoint's state.json
 
     @property
     def batch(self) -> int:
@@ -119,7 +128,7 @@ class PPORunner:
         progress task of ``total`` steps (default: what is done + ``steps``). ``continues``: the
         model's step count goes on (a resumed run) instead of counting from 0 (a new phase)."""
         done = int(self.model.num_timesteps) if continues else 0
-        task = self.progress.add_task(label, total=total or done + steps, completed=done, rate="")
+        task = self.out.progress.add_task(label, total=total or done + steps, completed=done, rate="")
         cb = TrainingCallback(self, task)
         if seed is not None:
             # PPO(seed=…) and PPO.load re-seed the env with the saved seed; a resumed run or a new
