@@ -519,6 +519,34 @@ def test_init_from_continues_a_finished_llc(smoke_llc, tmp_path):
         train_llc.run(opts(tmp_path, "ppo.total_timesteps=512"), init_from="no-such-llc")
 
 
+def test_an_llc_continued_with_a_state_estimator_fits_it_and_keeps_it(smoke_llc, tmp_path):
+    """--init-from with ppo.estimator: the finished LLC (no estimator) is widened onto one, the
+    estimator is fitted on the rollouts (its Adam has stepped), and the saved policy carries it:
+    for inference, and for a stage that trains the policy further without naming it."""
+    from safetensors.torch import load_file
+
+    from pake.rl.frozen import FrozenPolicy
+    from pake.rl.policy import state_estimator
+
+    _, base = smoke_llc
+    art = train_llc.run(opts(tmp_path, "ppo.total_timesteps=512", "ppo.estimator=[16]"), init_from=str(base.path))
+    net = json.loads((art.path / "policy.json").read_text())["net"]
+    env = LLCEnv(SPEC, LLCEnvConfig())
+    assert net["estimator"]["hidden"] == [16]
+    assert tuple(net["estimator"]["target"]) == env.critic_slice("base_lin_vel")
+    env.close()
+    steps = [
+        v
+        for k, v in load_file(str(art.path / "training.safetensors")).items()
+        if k.startswith("estimator_optimizer.") and k.endswith(".step")
+    ]
+    assert steps and all(float(v) > 0 for v in steps)
+    found = state_estimator(FrozenPolicy.load(art.path).policy)
+    assert found is not None and found[0].out_dim == 3
+    again = train_llc.run(opts(tmp_path, "ppo.total_timesteps=640"), init_from=str(art.path))
+    assert json.loads((again.path / "policy.json").read_text())["net"]["estimator"] == net["estimator"]
+
+
 def test_eval_llc_can_sample_arm_targets_over_the_whole_arm_range(smoke_llc, tmp_path):
     """--arm-uniform-prob 1 draws arm targets far from home; out-of-range shares are refused."""
 

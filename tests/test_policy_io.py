@@ -46,6 +46,10 @@ class _Env:
             def step(self, action):
                 return self._obs(), float(-np.sum(np.square(action))), False, False, {}
 
+            def critic_slice(self, name):
+                """Where a state estimator's target sits in the critic vector (as LLCEnv has it)."""
+                return (2, 5)
+
         self.cls = Env
 
 
@@ -183,3 +187,96 @@ def test_gsde_noise_is_held_between_redraws_and_its_policy_round_trips(tmp_path)
 def test_gsde_sample_frequency_is_checked():
     with pytest.raises(PakeError, match="sde_sample_freq=0"):
         PPOConfig(use_sde=True, sde_sample_freq=0).validate("hlc_ppo")
+
+
+# ---- the state estimator (pake.rl.estimator) ------------------------------------------------
+def _obs(n: int, seed: int = 2) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return {"actor": rng.normal(2, 3, (n, 5)).astype(np.float32), "critic": rng.normal(2, 3, (n, 7)).astype(np.float32)}
+
+
+def test_the_actor_reads_the_estimate_detached_and_ppo_leaves_the_estimator_alone():
+    model, _, _ = make_model(estimator=(16,))
+    policy = model.policy
+    est = policy.mlp_extractor.estimator
+    assert est.target == (2, 5) and policy.mlp_extractor.policy_net[0].in_features == 5 + 3
+    ppo_params = {id(p) for g in policy.optimizer.param_groups for p in g["params"]}
+    assert not ppo_params & {id(p) for p in est.parameters()}
+    assert {id(p) for p in policy.estimator_optimizer.param_groups[0]["params"]} == {id(p) for p in est.parameters()}
+    x = torch.as_tensor(_obs(8)["actor"])
+    policy.mlp_extractor.forward_actor(x).sum().backward()
+    assert all(p.grad is None for p in est.parameters())  # detached: PPO's loss cannot train it
+    before = policy.mlp_extractor.forward_actor(x).detach()
+    with torch.no_grad():
+        est.net[-1].bias.add_(1.0)
+    assert not torch.equal(before, policy.mlp_extractor.forward_actor(x))  # the actor does read it
+
+
+def test_the_estimator_fit_learns_its_target():
+    from pake.rl.estimator import EstimatorFit, StateEstimator
+
+    torch.manual_seed(0)
+    est = StateEstimator(5, (32,), (2, 5))
+    x = torch.randn(4096, 5)
+    w = torch.randn(5, 3)
+    critic = torch.zeros(4096, 7)
+    critic[:, 2:5] = x @ w
+    fit = EstimatorFit(est, torch.optim.Adam(est.parameters(), lr=3e-3), epochs=1, batch_size=256)
+    g = torch.Generator().manual_seed(0)
+    first = fit.fit(x, critic, g)
+    for _ in range(20):
+        last = fit.fit(x, critic, g)
+    assert last < 0.05 * first
+
+
+def test_a_policy_without_an_estimator_continues_with_one_acting_as_it_was(trained, tmp_path):
+    from pake.rl.training import resume_model
+
+    model, venv, _, d = trained
+    _, venv2, ppo = make_model(seed=5, estimator=(16,))
+    widened = resume_model(d, venv2, None, ppo, seed=5)
+    obs = _obs(64)
+    np.testing.assert_allclose(
+        FrozenPolicy(widened.policy, venv2)(obs), FrozenPolicy(model.policy, venv)(obs), atol=1e-6
+    )
+    assert widened.num_timesteps == model.num_timesteps
+    widened.learn(64, reset_num_timesteps=False)  # and it trains on, its optimiser state widened too
+
+
+def test_an_estimator_policy_round_trips_for_inference_and_training(tmp_path):
+    from pake.rl.training import resume_model
+
+    model, venv, ppo = make_model(estimator=(16,))
+    model.learn(64)
+    est = model.policy.mlp_extractor.estimator
+    loss = torch.nn.functional.mse_loss(est(torch.randn(32, 5)), torch.randn(32, 3))
+    model.policy.estimator_optimizer.zero_grad()
+    loss.backward()
+    model.policy.estimator_optimizer.step()  # give its Adam a state to save
+    save_policy(model, venv, tmp_path, training=True)
+    obs = _obs(16)
+    np.testing.assert_array_equal(FrozenPolicy.load(tmp_path)(obs), FrozenPolicy(model.policy, venv)(obs))
+    _, venv2, _ = make_model(seed=3, estimator=(16,))
+    again = resume_model(tmp_path, venv2, None, ppo, seed=3)
+    for (k, a), b in zip(model.policy.state_dict().items(), again.policy.state_dict().values()):
+        assert torch.equal(a, b), k
+    saved, loaded = model.policy.estimator_optimizer.state_dict(), again.policy.estimator_optimizer.state_dict()
+    for i, entry in saved["state"].items():
+        for name, value in entry.items():
+            assert torch.equal(value, loaded["state"][i][name]), (i, name)
+
+
+def test_the_deployed_policy_graph_runs_the_estimator_as_the_torch_policy_does(tmp_path):
+    from pake.deploy.export import PolicyGraph
+
+    model, venv, _ = make_model(estimator=(16,))
+    model.learn(64)
+    with torch.no_grad():
+        model.policy.mlp_extractor.estimator.net[-1].bias.add_(0.5)  # an estimate the actor depends on
+    save_policy(model, venv, tmp_path, training=False)
+    frozen = FrozenPolicy.load(tmp_path)
+    graph = PolicyGraph(frozen, lambda a: a)
+    obs = _obs(32)
+    with torch.no_grad():
+        action, _ = graph(torch.as_tensor(obs["actor"]))
+    np.testing.assert_allclose(action.numpy(), frozen(obs), atol=1e-6)

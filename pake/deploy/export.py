@@ -74,14 +74,15 @@ class PolicyGraph(nn.Module):
         self.register_buffer("std", std)
         self.clip_obs = float(norm.clip_obs)
         policy = frozen.policy
-        self.trunk, self.action_net = policy.mlp_extractor.policy_net, policy.action_net
+        # The actor's trunk (with its state estimator, where it has one) and its action layer.
+        self.trunk, self.action_net = policy.mlp_extractor, policy.action_net
         self.register_buffer("low", torch.as_tensor(policy.action_space.low))
         self.register_buffer("high", torch.as_tensor(policy.action_space.high))
         self.head = head
 
     def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         z = ((observation.double() - self.mean) / self.std).clamp(-self.clip_obs, self.clip_obs).float()
-        action = torch.maximum(torch.minimum(self.action_net(self.trunk(z)), self.high), self.low)
+        action = torch.maximum(torch.minimum(self.action_net(self.trunk.forward_actor(z)), self.high), self.low)
         return action, self.head(action)
 
 

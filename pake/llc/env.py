@@ -301,6 +301,11 @@ class LLCEnv(gym.Env):
         """Every env's current observation, (num_envs, …) arrays."""
         return {"actor": self.obs.actor(), "critic": self.obs.critic()}
 
+    def critic_slice(self, name: str) -> tuple[int, int]:
+        """(start, stop) of block ``name`` in the critic's observation (what a state estimator
+        regresses, :mod:`pake.rl.estimator`); callable through a vector env's ``env_method``."""
+        return self.obs.block_slice(name, "critic")
+
     def tracking_errors(self) -> np.ndarray:
         """(num_envs, 7): planar velocity, yaw rate, height, roll, pitch errors of the current step,
         then the EE position and orientation errors against the reference's FK (docs/design.md)."""

@@ -247,3 +247,12 @@ class ObservationBuilder:
     def layout(self, which: str = "actor") -> list[tuple[str, int]]:
         """(name, size) of each block of the ``actor`` or ``critic`` vector, in order."""
         return [(b.name, b.size) for b in self.blocks_of(which)]
+
+    def block_slice(self, name: str, which: str = "critic") -> tuple[int, int]:
+        """(start, stop) of block ``name`` in the ``actor`` or ``critic`` vector."""
+        start = 0
+        for b in self.blocks_of(which):
+            if b.name == name:
+                return start, start + b.size
+            start += b.size
+        raise KeyError(f"no block {name!r} in the {which} observation")

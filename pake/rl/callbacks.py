@@ -124,6 +124,8 @@ class TrainingCallback(RolloutThreads):
         self.last_summary: dict = {}
         self.last_desc = ""
         self.start_iteration = 0
+        self.estimator_data: tuple[np.ndarray, np.ndarray] | None = None  # a rollout to fit on
+        self.estimator_mse = math.nan
 
     @property
     def wall_s(self) -> float:
@@ -146,6 +148,7 @@ class TrainingCallback(RolloutThreads):
     def _on_rollout_start(self) -> None:
         # The previous rollout has been trained on: a checkpoint now is a consistent state.
         r = self.runner
+        self._fit_estimator()
         if self.iteration > self.start_iteration and self.iteration % r.ppo.checkpoint_every == 0:
             save_checkpoint(self.model, r.out.root, self.wall_s, self.level, r.out.checkpoint_tag)
             if r.out.log is not None and self.last_summary:
@@ -159,6 +162,35 @@ class TrainingCallback(RolloutThreads):
             if ep is not None:
                 self.episodes.append(ep)
         return True
+
+    def _keep_estimator_data(self) -> None:
+        """Keep the rollout's (normalised) observations for the policy's state estimator, if it
+        has one: it is fitted on them once PPO has trained on the rollout (:meth:`_fit_estimator`),
+        so PPO's update sees the actor's inputs it collected the rollout with."""
+        from pake.rl.policy import state_estimator
+
+        if state_estimator(self.model.policy) is None:
+            return
+        obs = self.model.rollout_buffer.observations  # type: ignore[attr-defined]  # on-policy: PPO's
+        self.estimator_data = (obs["actor"].copy(), obs["critic"].copy())
+
+    def _fit_estimator(self) -> None:
+        """Fit the state estimator on the previous rollout, before the next one (and before a
+        checkpoint, so a resumed run holds the same estimator as an uninterrupted one)."""
+        data = self.estimator_data
+        if data is None:
+            return
+        from pake.rl.estimator import EstimatorFit
+        from pake.rl.policy import state_estimator
+
+        found = state_estimator(self.model.policy)
+        assert found is not None  # data is kept only for a policy with an estimator
+        ppo = self.runner.ppo
+        fit = EstimatorFit(*found, ppo.estimator_epochs, ppo.batch_size)
+        generator = torch.Generator().manual_seed(int(self.num_timesteps))
+        mse = fit.fit(torch.as_tensor(data[0]), torch.as_tensor(data[1]), generator)
+        self.logger.record("train/estimator_mse", mse)
+        self.estimator_mse, self.estimator_data = mse, None
 
     def summary(self) -> dict:
         eps = list(self.episodes)
@@ -179,6 +211,7 @@ class TrainingCallback(RolloutThreads):
 
     def _on_rollout_end(self) -> None:
         super()._on_rollout_end()
+        self._keep_estimator_data()
         now = time.perf_counter()
         rate = (self.num_timesteps - self.steps_iter) / max(now - self.t_iter, 1e-9)
         self.t_iter, self.steps_iter = now, self.num_timesteps

@@ -9,6 +9,8 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
+from pake.rl.estimator import StateEstimator
+
 
 class SelectKey(BaseFeaturesExtractor):
     """Passes one entry of a dict observation through unchanged."""
@@ -37,15 +39,27 @@ def mlp(in_dim: int, sizes: tuple[int, ...], activation: type[nn.Module] = nn.EL
 
 
 class AsymmetricMlpExtractor(nn.Module):
-    """Separate actor and critic trunks on different inputs (what SB3 calls the mlp_extractor)."""
+    """Separate actor and critic trunks on different inputs (what SB3 calls the mlp_extractor).
+    With an ``estimator`` (:mod:`pake.rl.estimator`), the actor's trunk reads its observation
+    and the estimator's output on it, detached: PPO's gradient does not train the estimator."""
 
-    def __init__(self, actor_dim: int, critic_dim: int, pi: tuple[int, ...], vf: tuple[int, ...]):
+    def __init__(
+        self,
+        actor_dim: int,
+        critic_dim: int,
+        pi: tuple[int, ...],
+        vf: tuple[int, ...],
+        estimator: StateEstimator | None = None,
+    ):
         super().__init__()
-        self.policy_net = mlp(actor_dim, pi)
+        self.estimator = estimator
+        self.policy_net = mlp(actor_dim + (estimator.out_dim if estimator else 0), pi)
         self.value_net = mlp(critic_dim, vf)
         self.latent_dim_pi, self.latent_dim_vf = pi[-1], vf[-1]
 
     def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
+        if self.estimator is not None:
+            features = torch.cat((features, self.estimator(features).detach()), dim=-1)
         return self.policy_net(features)
 
     def forward_critic(self, features: torch.Tensor) -> torch.Tensor:
@@ -55,8 +69,13 @@ class AsymmetricMlpExtractor(nn.Module):
 class AsymmetricActorCriticPolicy(ActorCriticPolicy):
     """Actor [256, 128] on ``actor``, critic [512, 256, 128] on ``critic`` (Sec. III-C.1), ELU."""
 
-    def __init__(self, observation_space, action_space, lr_schedule, pi=(256, 128), vf=(512, 256, 128), **kwargs):
+    def __init__(
+        self, observation_space, action_space, lr_schedule, pi=(256, 128), vf=(512, 256, 128), estimator=None, **kwargs
+    ):
         self._pi, self._vf = tuple(pi), tuple(vf)
+        # {"hidden": sizes, "target": [start, stop] of the estimated block in the critic's
+        # observation, "learning_rate": its Adam's}, or None (pake.rl.estimator)
+        self._estimator = dict(estimator) if estimator else None
         kwargs.setdefault("ortho_init", False)  # legged_gym / Isaac Lab practice
         super().__init__(
             observation_space,
@@ -69,14 +88,43 @@ class AsymmetricActorCriticPolicy(ActorCriticPolicy):
         )
         self.vf_features_extractor = SelectKey(observation_space, "critic")
 
+    def _build(self, lr_schedule) -> None:
+        """SB3's networks and optimiser; with an estimator, PPO's optimiser leaves its weights to
+        the estimator's own Adam (:class:`~pake.rl.estimator.EstimatorFit` steps it)."""
+        super()._build(lr_schedule)
+        extractor = self.mlp_extractor
+        assert isinstance(extractor, AsymmetricMlpExtractor)
+        self.estimator_optimizer: torch.optim.Optimizer | None = None
+        if extractor.estimator is not None and self._estimator is not None:
+            own = {id(p) for p in extractor.estimator.parameters()}
+            ppo = [p for p in self.parameters() if id(p) not in own]
+            opt_class = self.optimizer_class  # SB3's own call: its optimiser classes all take lr
+            self.optimizer = opt_class(ppo, lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
+            self.estimator_optimizer = torch.optim.Adam(
+                extractor.estimator.parameters(), lr=self._estimator["learning_rate"]
+            )
+
     def _build_mlp_extractor(self) -> None:
         obs = self.observation_space
         assert isinstance(obs, spaces.Dict)
         # SB3 annotates mlp_extractor as its MlpExtractor, but any module with latent_dim_pi/_vf and
         # forward_actor/_critic serves (SB3's custom-policy docs build one the same way).
+        actor_dim = _dim(obs["actor"])
+        e = self._estimator
+        estimator = StateEstimator(actor_dim, tuple(e["hidden"]), tuple(e["target"])) if e else None
         self.mlp_extractor = AsymmetricMlpExtractor(  # type: ignore[assignment]
-            _dim(obs["actor"]), _dim(obs["critic"]), self._pi, self._vf
+            actor_dim, _dim(obs["critic"]), self._pi, self._vf, estimator
         )
+
+
+def state_estimator(policy) -> tuple[StateEstimator, torch.optim.Optimizer] | None:
+    """The policy's state estimator and its optimiser, or None where it has none."""
+    extractor = getattr(policy, "mlp_extractor", None)
+    estimator = getattr(extractor, "estimator", None)
+    optimizer = getattr(policy, "estimator_optimizer", None)
+    if isinstance(estimator, StateEstimator) and optimizer is not None:
+        return estimator, optimizer
+    return None
 
 
 def zero_mean_actions(policy: ActorCriticPolicy) -> None:

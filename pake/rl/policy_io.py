@@ -35,8 +35,9 @@ POLICY_TENSORS = "policy.safetensors"
 TRAINING_TENSORS = TRAINING_STATE  # the optional part of an artifact (pake/artifacts/store.py)
 POLICY_JSON = "policy.json"
 POLICY_FILES = (POLICY_TENSORS, POLICY_JSON)  # what inference needs
-ACTOR_PREFIXES = ("log_std", "mlp_extractor.policy_net.", "action_net.")
-NORM, OPT, RET = "normalizer.", "optimizer.", "return_normalizer."
+ACTOR_PREFIXES = ("log_std", "mlp_extractor.estimator.", "mlp_extractor.policy_net.", "action_net.")
+NORM, OPT, RET, EST_OPT = "normalizer.", "optimizer.", "return_normalizer.", "estimator_optimizer."
+FIRST_LAYER = "mlp_extractor.policy_net.0.weight"  # the actor's input layer
 
 
 @dataclass
@@ -68,10 +69,14 @@ def save_policy(model, venv, directory: Path, training: bool = True) -> None:
         actor[f"{NORM}{key}.var"] = torch.as_tensor(rms.var, dtype=torch.float64)
     save_file(actor, str(directory / POLICY_TENSORS))
     opt_meta: dict[str, Any] = {}
+    est_meta: dict[str, Any] | None = None
     if training:
         rest = {k: v for k, v in state.items() if not k.startswith(ACTOR_PREFIXES)}
         opt_tensors, opt_meta = flatten_optimizer(model.policy.optimizer.state_dict(), OPT)
         rest.update(opt_tensors)
+        if (est := getattr(model.policy, "estimator_optimizer", None)) is not None:
+            est_tensors, est_meta = flatten_optimizer(est.state_dict(), EST_OPT)
+            rest.update(est_tensors)
         rest[f"{RET}mean"] = torch.as_tensor(np.asarray(venv.ret_rms.mean), dtype=torch.float64).reshape(-1)
         rest[f"{RET}var"] = torch.as_tensor(np.asarray(venv.ret_rms.var), dtype=torch.float64).reshape(-1)
         save_file(rest, str(directory / TRAINING_TENSORS))
@@ -82,7 +87,12 @@ def save_policy(model, venv, directory: Path, training: bool = True) -> None:
         "format": FORMAT,
         "observation": {k: int(s.shape[0]) for k, s in obs_space.spaces.items()},
         "action": {"low": act_space.low.tolist(), "high": act_space.high.tolist()},
-        "net": {"pi": list(model.policy._pi), "vf": list(model.policy._vf), "sde": bool(model.use_sde)},
+        "net": {
+            "pi": list(model.policy._pi),
+            "vf": list(model.policy._vf),
+            "sde": bool(model.use_sde),
+            "estimator": model.policy._estimator,
+        },
         "normalizer": {
             "keys": list(venv.obs_rms),
             "count": {k: float(r.count) for k, r in venv.obs_rms.items()},
@@ -96,6 +106,7 @@ def save_policy(model, venv, directory: Path, training: bool = True) -> None:
         },
         "num_timesteps": int(model.num_timesteps),
         "optimizer": opt_meta,
+        "estimator_optimizer": est_meta,
         "training_state": training,
     }
     (directory / POLICY_JSON).write_text(json.dumps(meta, indent=1) + "\n")
@@ -146,8 +157,9 @@ def load_actor(directory: Path):
     obs_space, act_space = spaces_of(meta)
     net = meta["net"]
     policy = AsymmetricActorCriticPolicy(  # gSDE's log_std is a matrix: the network must match it
-        obs_space, act_space, lambda _: 0.0, pi=net["pi"], vf=net["vf"], use_sde=bool(net.get("sde", False))
-    )
+        obs_space, act_space, lambda _: 0.0, pi=net["pi"], vf=net["vf"], use_sde=bool(net.get("sde", False)),
+        estimator=net.get("estimator"),
+    )  # fmt: skip
     weights = {k: v for k, v in tensors.items() if not k.startswith(NORM)}
     _load_weights(policy, weights, d, actor_only=True)
     n = meta["normalizer"]
@@ -190,11 +202,18 @@ def restore_training(model, venv, directory: Path, with_optimizer: bool = True) 
             f"({mine} / {list(model.action_space.shape)})"
         )
     actor, rest = _tensors(d / POLICY_TENSORS), _tensors(d / TRAINING_TENSORS)
-    weights = {k: v for k, v in {**actor, **rest}.items() if not k.startswith((NORM, OPT, RET))}
-    _load_weights(model.policy, weights, d, actor_only=False)
+    weights = {k: v for k, v in {**actor, **rest}.items() if not k.startswith((NORM, OPT, RET, EST_OPT))}
+    opt = unflatten_optimizer({k: v for k, v in rest.items() if k.startswith(OPT)}, meta["optimizer"], OPT)
+    policy = model.policy
+    widen = policy._estimator is not None and not meta["net"].get("estimator")
+    if widen:  # a policy without an estimator continued with one: its actor starts as it was
+        weights, opt = _widened(policy, weights, opt)
+    _load_weights(policy, weights, d, actor_only=False)
     if with_optimizer:
-        opt = {k: v for k, v in rest.items() if k.startswith(OPT)}
-        model.policy.optimizer.load_state_dict(unflatten_optimizer(opt, meta["optimizer"], OPT))
+        policy.optimizer.load_state_dict(opt)
+        if policy.estimator_optimizer is not None and meta.get("estimator_optimizer"):
+            est = {k: v for k, v in rest.items() if k.startswith(EST_OPT)}
+            policy.estimator_optimizer.load_state_dict(unflatten_optimizer(est, meta["estimator_optimizer"], EST_OPT))
     n = meta["normalizer"]
     for key in n["keys"]:
         rms = venv.obs_rms[key]
@@ -206,3 +225,24 @@ def restore_training(model, venv, directory: Path, with_optimizer: bool = True) 
     venv.ret_rms.count = float(n["return_count"])
     model.num_timesteps = int(meta["num_timesteps"])
     return model.num_timesteps
+
+
+def _widened(policy, weights: dict[str, torch.Tensor], opt: dict) -> tuple[dict[str, torch.Tensor], dict]:
+    """The saved weights and PPO optimiser state of a policy without a state estimator, fitted to
+    ``policy``, which has one: the actor's input layer gets zero columns for the estimate (so the
+    actor acts exactly as saved until PPO moves them), Adam's moments for them start at zero, and
+    the estimator keeps its fresh initialisation."""
+    mine = policy.state_dict()
+    weights = dict(weights)
+    old = weights[FIRST_LAYER]
+    extra = mine[FIRST_LAYER].shape[1] - old.shape[1]
+    weights[FIRST_LAYER] = torch.cat((old, old.new_zeros(old.shape[0], extra)), dim=1)
+    weights.update({k: v for k, v in mine.items() if k.startswith("mlp_extractor.estimator.")})
+    first = policy.mlp_extractor.policy_net[0].weight
+    index = next(i for i, p in enumerate(policy.optimizer.param_groups[0]["params"]) if p is first)
+    state = opt["state"].get(index)
+    if state is not None:
+        for name in ("exp_avg", "exp_avg_sq"):
+            t = state[name]
+            state[name] = torch.cat((t, t.new_zeros(t.shape[0], extra)), dim=1)
+    return weights, opt

@@ -47,6 +47,13 @@ class PPOConfig:
     # step. ``log_std_init`` then sets the map's entries, not the action std. Rollouts are serial.
     use_sde: bool = added_field(False)
     sde_sample_freq: int = added_field(-1)
+    # Concurrent state estimation (pake.rl.estimator): the hidden sizes of a network regressing
+    # the critic's base velocity from the actor's observation, fitted on every rollout with its
+    # own Adam (estimator_lr, estimator_epochs passes of batch_size minibatches); the actor reads
+    # its estimate. () = none.
+    estimator: tuple[int, ...] = added_field(())
+    estimator_lr: float = added_field(1e-3)
+    estimator_epochs: int = added_field(2)
 
     def validate(self, key: str) -> None:
         """Range checks before any env starts (``key``: where this config sits, e.g. ``ppo``)."""
@@ -72,3 +79,7 @@ class PPOConfig:
         ranges.finite(f"{key}.log_std_init", self.log_std_init)
         ranges.layer_sizes(f"{key}.pi", self.pi)
         ranges.layer_sizes(f"{key}.vf", self.vf)
+        if self.estimator:
+            ranges.layer_sizes(f"{key}.estimator", self.estimator)
+        ranges.between(f"{key}.estimator_lr", self.estimator_lr, 0.0, MAX_LEARNING_RATE, low_open=True)
+        ranges.at_least(f"{key}.estimator_epochs", self.estimator_epochs, 1)

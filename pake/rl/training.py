@@ -41,12 +41,24 @@ def _algorithm(overlap: bool):
     return OverlappedPPO if overlap else PPO
 
 
-def build_model(ppo: PPOConfig, seed: int, venv, tb_dir: Path | None, zero_mean: bool = False):
+def build_model(
+    ppo: PPOConfig, seed: int, venv, tb_dir: Path | None, zero_mean: bool = False, estimator: dict | None = None
+):
     """SB3 PPO with the asymmetric actor-critic and a linear learning-rate decay; with
-    ``zero_mean`` the untrained policy's mean action is 0 in every state (:func:`zero_mean_actions`)."""
+    ``zero_mean`` the untrained policy's mean action is 0 in every state (:func:`zero_mean_actions`).
+    The state estimator is ``estimator`` (a saved policy's, as its policy.json has it), else a new
+    one of ``ppo.estimator``'s sizes on the env's ``critic_slice`` of the estimated block."""
     from pake.rl.policy import AsymmetricActorCriticPolicy, zero_mean_actions
 
     lr0, lr1 = ppo.learning_rate, ppo.lr_final
+    policy_kwargs: dict = {"pi": ppo.pi, "vf": ppo.vf, "log_std_init": ppo.log_std_init}
+    if estimator is None and ppo.estimator:
+        from pake.rl.estimator import ESTIMATED_BLOCK
+
+        (target,) = venv.env_method("critic_slice", ESTIMATED_BLOCK, indices=[0])
+        estimator = {"hidden": list(ppo.estimator), "target": list(target), "learning_rate": ppo.estimator_lr}
+    if estimator:
+        policy_kwargs["estimator"] = estimator
     model = _algorithm(ppo.overlap)(
         AsymmetricActorCriticPolicy,
         venv,
@@ -63,7 +75,7 @@ def build_model(ppo: PPOConfig, seed: int, venv, tb_dir: Path | None, zero_mean:
         target_kl=ppo.target_kl,
         use_sde=ppo.use_sde,
         sde_sample_freq=ppo.sde_sample_freq,
-        policy_kwargs={"pi": ppo.pi, "vf": ppo.vf, "log_std_init": ppo.log_std_init},
+        policy_kwargs=policy_kwargs,
         tensorboard_log=str(tb_dir) if tb_dir is not None else None,
         seed=seed,
         device="cpu",
@@ -77,10 +89,12 @@ def build_model(ppo: PPOConfig, seed: int, venv, tb_dir: Path | None, zero_mean:
 def resume_model(directory: Path, venv, tb_dir: Path | None, ppo: PPOConfig, seed: int):
     """A saved policy (actor, critic, optimiser, normaliser statistics, step counter) continuing
     on ``venv`` under this run's PPO settings: SB3's PPO is built from ``ppo`` and the saved
-    tensors are loaded into it (:func:`pake.rl.policy_io.restore_training`; no unpickling)."""
-    from pake.rl.policy_io import restore_training
+    tensors are loaded into it (:func:`pake.rl.policy_io.restore_training`; no unpickling). A
+    saved state estimator is kept; ``ppo.estimator`` on a policy without one adds one."""
+    from pake.rl.policy_io import read_meta, restore_training
 
-    model = build_model(ppo, seed, venv, tb_dir)
+    saved = read_meta(directory)["net"].get("estimator")  # kept as saved (e.g. in stage-3 fine-tuning)
+    model = build_model(ppo, seed, venv, tb_dir, estimator=saved)
     restore_training(model, venv, directory)
     return model
 
