@@ -70,12 +70,18 @@ def without_added_defaults(config: dict, default: Any) -> dict:
     out = {}
     for key, value in config.items():
         f = fields.get(key)
-        if f is not None and f.metadata.get(ADDED) and json.loads(canonical_json(f.default)) == value:
+        if f is not None and f.metadata.get(ADDED) and _json_value(f.default) == _json_value(value):
             continue
         nested = getattr(default, key, None) if f is not None else None
         is_nested = isinstance(value, dict) and dataclasses.is_dataclass(nested)
         out[key] = without_added_defaults(value, nested) if is_nested else value
     return out
+
+
+def _json_value(value: Any) -> Any:
+    """``value`` as JSON reads it back (a tuple becomes a list), so that a default compares equal
+    to its recorded form whether or not the record has been through JSON yet."""
+    return json.loads(canonical_json(value))
 
 
 def id_configs(kind: str, config: dict) -> Iterator[dict]:
