@@ -125,7 +125,6 @@ class TrainingCallback(RolloutThreads):
         self.last_desc = ""
         self.start_iteration = 0
         self.estimator_data: tuple[np.ndarray, np.ndarray] | None = None  # a rollout to fit on
-        self.estimator_mse = math.nan
 
     @property
     def wall_s(self) -> float:
@@ -190,7 +189,7 @@ class TrainingCallback(RolloutThreads):
         generator = torch.Generator().manual_seed(int(self.num_timesteps))
         mse = fit.fit(torch.as_tensor(data[0]), torch.as_tensor(data[1]), generator)
         self.logger.record("train/estimator_mse", mse)
-        self.estimator_mse, self.estimator_data = mse, None
+        self.estimator_data = None
 
     def summary(self) -> dict:
         eps = list(self.episodes)
