@@ -64,6 +64,19 @@ def make_model(seed: int = 0, **ppo_overrides):
     return build_model(ppo, seed, venv, None), venv, ppo
 
 
+def assert_same_weights(a, b) -> None:
+    for (k, x), y in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.equal(x, y), k
+
+
+def assert_same_optimizer_state(a, b) -> None:
+    """Every state tensor (step, Adam's moments) of optimiser ``a`` equals ``b``'s."""
+    saved, loaded = a.state_dict(), b.state_dict()
+    for i, entry in saved["state"].items():
+        for name, value in entry.items():
+            assert torch.equal(value, loaded["state"][i][name]), (i, name)
+
+
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     model, venv, ppo = make_model()
@@ -103,12 +116,8 @@ def test_a_training_continues_from_the_saved_state(trained):
     _, venv2, _ = make_model(seed=5)
     again = resume_model(d, venv2, None, ppo, seed=5)
     assert again.num_timesteps == model.num_timesteps
-    for (k, a), b in zip(model.policy.state_dict().items(), again.policy.state_dict().values()):
-        assert torch.equal(a, b), k
-    opt_a, opt_b = model.policy.optimizer.state_dict(), again.policy.optimizer.state_dict()
-    for i, entry in opt_a["state"].items():
-        for name, value in entry.items():
-            assert torch.equal(value, opt_b["state"][i][name]), (i, name)
+    assert_same_weights(model.policy, again.policy)
+    assert_same_optimizer_state(model.policy.optimizer, again.policy.optimizer)
     np.testing.assert_array_equal(venv.obs_rms["actor"].mean, venv2.obs_rms["actor"].mean)
     assert venv.ret_rms.var == venv2.ret_rms.var and venv.obs_rms["critic"].count == venv2.obs_rms["critic"].count
     again.learn(64, reset_num_timesteps=False)  # and it trains on
@@ -258,12 +267,8 @@ def test_an_estimator_policy_round_trips_for_inference_and_training(tmp_path):
     np.testing.assert_array_equal(FrozenPolicy.load(tmp_path)(obs), FrozenPolicy(model.policy, venv)(obs))
     _, venv2, _ = make_model(seed=3, estimator=(16,))
     again = resume_model(tmp_path, venv2, None, ppo, seed=3)
-    for (k, a), b in zip(model.policy.state_dict().items(), again.policy.state_dict().values()):
-        assert torch.equal(a, b), k
-    saved, loaded = model.policy.estimator_optimizer.state_dict(), again.policy.estimator_optimizer.state_dict()
-    for i, entry in saved["state"].items():
-        for name, value in entry.items():
-            assert torch.equal(value, loaded["state"][i][name]), (i, name)
+    assert_same_weights(model.policy, again.policy)
+    assert_same_optimizer_state(model.policy.estimator_optimizer, again.policy.estimator_optimizer)
 
 
 def test_the_deployed_policy_graph_runs_the_estimator_as_the_torch_policy_does(tmp_path):

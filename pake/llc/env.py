@@ -306,12 +306,17 @@ class LLCEnv(gym.Env):
         regresses, :mod:`pake.rl.estimator`); callable through a vector env's ``env_method``."""
         return self.obs.block_slice(name, "critic")
 
+    def velocity_error(self) -> np.ndarray:
+        """(num_envs, 2): v_xy − v*_xy in H at the current step."""
+        c = self.context
+        return c.lin_vel_h[:, :2] - c.cmd.vel[:, :2]
+
     def tracking_errors(self) -> np.ndarray:
         """(num_envs, 7): planar velocity, yaw rate, height, roll, pitch errors of the current step,
         then the EE position and orientation errors against the reference's FK (docs/design.md)."""
         c = self.context
         out = np.empty((self.num_envs, len(ERROR_NAMES)))
-        dv = c.lin_vel_h[:, :2] - c.cmd.vel[:, :2]
+        dv = self.velocity_error()
         out[:, 0] = np.sqrt(np.vecdot(dv, dv))
         out[:, 1] = np.abs(c.ang_vel_h[:, 2] - c.cmd.vel[:, 2])
         out[:, 2:5] = np.abs(c.torso - c.cmd.base)
@@ -329,8 +334,7 @@ class LLCEnv(gym.Env):
         if settled.any():
             ep.errors += np.where(settled[:, None], self.tracking_errors(), 0.0)
             ep.n_err += settled
-            c = self.context
-            ep.vel_xy_error += np.where(settled[:, None], c.lin_vel_h[:, :2] - c.cmd.vel[:, :2], 0.0)
+            ep.vel_xy_error += np.where(settled[:, None], self.velocity_error(), 0.0)
 
     def _episode_summary(self, j: int, fell: bool) -> dict:
         """Env ``j``'s finished episode: reward, length, per-step terms and power, the tracking
