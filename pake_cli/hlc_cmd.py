@@ -129,8 +129,9 @@ def bench_hlc(
     ] = 16,
     seconds: Annotated[float, typer.Option(help="Timing window per measurement [s].")] = 5.0,
 ) -> None:
-    """System-env throughput for HLC training: envs stepped one by one vs as one batch env (batched
-    KNF decodes, LLC inference and LLC terms; one process, one torch thread, as in a vector-env worker)."""
+    """System-env throughput for HLC training and evaluation: envs stepped one by one vs as one batch
+    env (batched KNF decodes, LLC inference and LLC terms; one process, one torch thread, as in a
+    vector-env worker), and that batch with its KNF decodes in torch instead of ONNX Runtime."""
     from pake.bench.hlc import bench_hlc as run_bench
     from pake.bench.report import emit
     from pake_cli.app import err

@@ -197,7 +197,8 @@ def bench_knf(
     seconds: Annotated[float, typer.Option(help="Timing window per measurement [s].")] = 3.0,
     threads: Annotated[int, typer.Option(help="torch threads.")] = 2,
 ) -> None:
-    """KNF training samples/s (bf16 vs float32) and decode / refine throughput at batch 64 and 65536."""
+    """KNF training samples/s (bf16 vs float32), decode / refine throughput at batch 64 and 65536,
+    and the system env's decode (16 rows, one thread) in ONNX Runtime vs torch."""
     from pake.bench.knf import bench_knf as run_bench
     from pake.bench.report import emit
     from pake_cli.app import err, out

@@ -64,7 +64,7 @@ def test_whole_control_step_matches_the_torch_path(exported):
 
 def test_batched_rows_match_single_rows(exported):
     """The batch dimension is dynamic: 1000 rows at once give the row-by-row results."""
-    from pake.deploy.export import session
+    from pake.onnx_graph import session
 
     stack = exported["stack"]
     x = random_inputs(stack, 1000, np.random.default_rng(3))["observation"]

@@ -102,7 +102,8 @@ def test_feasible_workspace_volume_and_torso_exclusion():
 
 
 def test_bench_hlc_prints_the_design_contract(tmp_path):
-    """`pake bench hlc` measures both ways of stepping the system env and reports their ratio."""
+    """`pake bench hlc` measures both ways of stepping the system env, and the batch with its
+    decodes in torch, and reports their ratios."""
     from pake.bench.hlc import bench_hlc
 
     res = bench_hlc(None, None, str(tmp_path), n_envs=2, seconds=0.1)
@@ -111,6 +112,9 @@ def test_bench_hlc_prints_the_design_contract(tmp_path):
     assert m["single_hlc_steps_per_s"] > 0 and m["batched_hlc_steps_per_s"] > 0
     assert res["ratios"]["batched_vs_single"] == pytest.approx(
         m["batched_hlc_steps_per_s"] / m["single_hlc_steps_per_s"], rel=0.05
+    )
+    assert res["ratios"]["onnx_vs_torch_decode"] == pytest.approx(
+        m["batched_hlc_steps_per_s"] / m["batched_torch_decode_hlc_steps_per_s"], rel=0.05
     )
 
 

@@ -52,17 +52,18 @@ def test_an_unmoved_reference_is_the_decode_bit_for_bit_and_zero_steps_change_no
 
 
 def test_the_system_env_decodes_with_clearance_when_configured(case, smoke_stack):
-    """HLCEnvConfig.knf_clearance reaches the KNF's decode (the smoke KNF, on the poses of the
-    case's references, with latents wide enough that some decodes put the arm into the body):
+    """HLCEnvConfig.knf_clearance reaches the system env's decode (the smoke KNF, on the poses of
+    the case's references, with latents wide enough that some decodes put the arm into the body):
     with it the decodes differ only where the plain one was in the body, and no moved one is."""
-    from pake.hlc.env import _decode_many
     from pake.knf.decode import Knf
+    from pake.knf.onnx_decoder import OnnxDecoder
 
     spec, chain, check, q, p_t, r_t, low, high = case
     knf = Knf.load(smoke_stack.knf.id, smoke_stack.root, spec)
     poses = chain.pose(q).numpy()
     z = 1.5 * np.random.default_rng(0).standard_normal((len(q), knf.latent_dim))
-    plain, cleared = _decode_many(knf, z, poses), _decode_many(knf, z, poses, clear=True)
+    decoder = OnnxDecoder(knf)
+    plain, cleared = decoder(z, poses), decoder(z, poses, clear=True)
     differs = np.any(plain != cleared, axis=1)
     assert differs.any()
     assert check.check_reference(torch.tensor(plain[differs])).all()

@@ -22,9 +22,10 @@ import numpy as np
 import torch
 
 from pake.bench.report import result
-from pake.deploy.export import HLC_DIR, LLC_DIR, Stack, export, load_stack, random_inputs, session
+from pake.deploy.export import HLC_DIR, LLC_DIR, Stack, export, load_stack, random_inputs
 from pake.hlc.env import latent_from_action
 from pake.llc.env import leg_targets
+from pake.onnx_graph import session
 
 # target (docs/design.md#benchmarks): a 100 Hz loop's inference well under its 10 ms
 LIMITS = {"onnxruntime_p99_ms": 2.0}

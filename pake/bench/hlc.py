@@ -1,7 +1,8 @@
 """``pake bench hlc``: the whole-system env (HLC → KNF → LLC) stepped one env at a time vs a
 batch of envs in one env object (:meth:`SystemEnv.step_batch`: one batched KNF decode, one
 batched frozen-LLC inference and the LLC's MDP terms once per LLC step), in one process, as a
-vector-env worker steps one half of its envs in HLC training."""
+vector-env worker steps one half of its envs in HLC training; and the same batch with its KNF
+decodes in torch instead of ONNX Runtime (pake/knf/onnx_decoder.py)."""
 
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ def bench_hlc(knf_ref: str | None, llc_ref: str | None, artifacts_dir: str, n_en
     from pake.bench.knf import untrained_knf
     from pake.hlc.env import HLCEnvConfig, SystemEnv
     from pake.knf.decode import Knf
+    from pake.knf.onnx_decoder import TorchDecoder
     from pake.rl.frozen import FrozenPolicy
 
     spec = load_spec()
@@ -70,6 +72,8 @@ def bench_hlc(knf_ref: str | None, llc_ref: str | None, artifacts_dir: str, n_en
 
     single = run(step_singles, lambda j: envs[j].reset())
     batched = run(step_batch, lambda j: batch.reset_env(j))
+    batch.decoder = TorchDecoder(knf)  # the same batched env, its decodes in torch
+    batched_torch = run(step_batch, lambda j: batch.reset_env(j))
     for e in [*envs, batch]:
         e.close()
     decimation = HLCEnvConfig().decimation
@@ -77,9 +81,14 @@ def bench_hlc(knf_ref: str | None, llc_ref: str | None, artifacts_dir: str, n_en
         "single_hlc_steps_per_s": round(single),
         "batched_hlc_steps_per_s": round(batched),
         "batched_llc_steps_per_s": round(batched * decimation),
+        "batched_torch_decode_hlc_steps_per_s": round(batched_torch),
         "n_envs": n_envs,
         "decimation": decimation,
         "knf": knf_ref or "untrained local-profile flow",
         "llc": llc_ref or "untrained local-profile policy",
     }
-    return result("hlc", metrics, {"batched_vs_single": round(batched / single, 2)})
+    ratios = {
+        "batched_vs_single": round(batched / single, 2),
+        "onnx_vs_torch_decode": round(batched / batched_torch, 2),
+    }
+    return result("hlc", metrics, ratios)

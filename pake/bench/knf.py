@@ -1,5 +1,6 @@
 """``pake bench knf``: KNF training throughput (bf16 autocast vs float32, our choice vs its
-baseline) and decoding / refinement throughput at the HLC's batch sizes and at a bulk batch."""
+baseline) and decoding / refinement throughput at the HLC's batch sizes and at a bulk batch, and the system
+env's decode in ONNX Runtime against the same decode in torch."""
 
 from __future__ import annotations
 
@@ -10,7 +11,10 @@ import torch
 from pake.bench.report import result
 from pake.knf.decode import Knf, draw_latent
 from pake.knf.normalize import Normalizer
+from pake.knf.onnx_decoder import OnnxDecoder, TorchDecoder
 from pake.robot import load_spec
+
+ENV_ROWS = 16  # a vector-env worker's envs, decoded together every LLC step (pake/hlc/env.py)
 
 
 def _rate(fn, items: int, seconds: float) -> float:
@@ -59,8 +63,15 @@ def bench_knf(knf_ref: str | None, artifacts_dir: str, seconds: float, threads: 
     z = draw_latent("tanh", (65_536, knf.latent_dim), 0.7, gen)
 
     prev = torch.get_num_threads()
-    torch.set_num_threads(threads)
     try:
+        # The system env's decode (pake/knf/onnx_decoder.py) as a vector-env worker runs it: a
+        # batch of 16 envs on one thread.
+        torch.set_num_threads(1)
+        z16, p16 = z[:ENV_ROWS].numpy(), poses[:ENV_ROWS].numpy()
+        onnx, plain = OnnxDecoder(knf), TorchDecoder(knf)
+        env_torch = _rate(lambda: plain(z16, p16), ENV_ROWS, seconds)
+        env_onnx = _rate(lambda: onnx(z16, p16), ENV_ROWS, seconds)
+        torch.set_num_threads(threads)
         decode64 = _rate(lambda: knf.decode(z[:64], poses[:64]), 64, seconds)
         decode_bulk = _rate(lambda: knf.decode(z, poses), 65_536, seconds)
         refine64 = _rate(lambda: knf.decode(z[:64], poses[:64], refine=3), 64, seconds)
@@ -87,6 +98,8 @@ def bench_knf(knf_ref: str | None, artifacts_dir: str, seconds: float, threads: 
         "decode_per_s_b64": round(decode64),
         "decode_ms_b64": round(64 / decode64 * 1e3, 3),
         "decode_per_s_b65536": round(decode_bulk),
+        "env_decode_ms_b16_torch": round(ENV_ROWS / env_torch * 1e3, 3),
+        "env_decode_ms_b16_onnx": round(ENV_ROWS / env_onnx * 1e3, 3),
         "refine3_per_s_b64": round(refine64),
         "refine3_ms_b64": round(64 / refine64 * 1e3, 3),
         "train_batch": cfg.batch,
@@ -96,6 +109,7 @@ def bench_knf(knf_ref: str | None, artifacts_dir: str, seconds: float, threads: 
     ratios = {
         "train_bf16_vs_fp32": round(train_bf16 / train_fp32, 2),
         "decode_b65536_vs_b64": round(decode_bulk / decode64, 2),
+        "env_decode_onnx_vs_torch": round(env_onnx / env_torch, 2),
     }
     res = result("knf", metrics, ratios)
     res["model"] = source

@@ -7,15 +7,16 @@ decodes that latent at the LLC's 100 Hz against the moving EE target. The decode
 then written into the LLC's observation, and its arm joints become the arm's PD targets, before
 the LLC acts (:class:`pake.hlc.env.SystemEnv`). A combined graph would have to rerun the HLC at
 100 Hz or take its latent as an input anyway, and the observation histories stay on the robot
-either way. With one graph per network, each graph matches one object of the torch path that
-``pake evaluate`` runs (:class:`~pake.rl.frozen.FrozenPolicy` and
-:meth:`~pake.knf.decode.Knf.decode`), and tests/test_export.py compares each pair.
+either way. With one graph per network, each graph matches one object of the torch path
+(:class:`~pake.rl.frozen.FrozenPolicy` and :meth:`~pake.knf.decode.Knf.decode`), and
+tests/test_export.py compares each pair. The KNF decoder graph is also what the system env runs
+in training and evaluation (pake/knf/onnx_decoder.py), traced there in memory.
 
 The policy graphs take the raw observation: the saved normaliser is inside them, computed in
 float64 exactly as :class:`~pake.rl.policy_io.ObsNormalizer` computes it, followed by the clip
-to the action space that SB3's ``predict`` applies. The graphs are written with the
-TorchScript-based exporter (``dynamo=False``): fixed MLPs and coupling flows, which it traces
-completely. An ONNX file holds operators and weights, so loading one runs no Python code.
+to the action space that SB3's ``predict`` applies. The graphs are written by
+:func:`pake.onnx_graph.export_graph`. An ONNX file holds operators and weights, so loading one
+runs no Python code.
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,9 +38,10 @@ from pake.config import from_dict
 from pake.errors import PakeError
 from pake.hlc.env import HLCEnvConfig, latent_from_action
 from pake.knf.decode import MODEL_FILE, Knf
-from pake.knf.normalize import POSE_DIM
+from pake.knf.onnx_decoder import KnfDecoderGraph
 from pake.llc.env import leg_targets
 from pake.mdp.observations import Block, ObservationBuilder
+from pake.onnx_graph import OPSET, export_graph, session
 from pake.output_paths import check_writable_dir
 from pake.rl.frozen import FrozenPolicy
 from pake.rl.policy_io import POLICY_FILES, ObsNormalizer
@@ -48,7 +49,6 @@ from pake.robot import DEFAULT_SPEC, RobotSpec, load_spec
 
 FORMAT = 1
 DEPLOY_JSON = "deploy.json"
-OPSET = 17  # every operator used here exists there; ONNX Runtime releases since 1.12 run it
 OBS_KEY = "actor"  # what both actors see (pake/rl/policy.py)
 HLC_DIR, LLC_DIR = "hlc", "llc"  # the policies inside an hlc artifact (stages/train_hlc.py)
 GRAPHS = ("hlc", "knf_decoder", "llc")  # one ONNX file each, <name>.onnx
@@ -84,17 +84,6 @@ class PolicyGraph(nn.Module):
         z = ((observation.double() - self.mean) / self.std).clamp(-self.clip_obs, self.clip_obs).float()
         action = torch.maximum(torch.minimum(self.action_net(self.trunk.forward_actor(z)), self.high), self.low)
         return action, self.head(action)
-
-
-class KnfDecoderGraph(nn.Module):
-    """The KNF decode of latents and EE targets into clamped partial references (:meth:`Knf.decode_rows`)."""
-
-    def __init__(self, knf: Knf):
-        super().__init__()
-        self.knf, self.flow = knf, knf.flow  # the flow registered, so that its weights are the graph's
-
-    def forward(self, latent: torch.Tensor, ee_target: torch.Tensor) -> torch.Tensor:
-        return self.knf.decode_rows(latent, ee_target)
 
 
 @dataclass(frozen=True)
@@ -154,8 +143,7 @@ class Stack:
             ),
             "knf_decoder": Graph(
                 KnfDecoderGraph(self.knf),
-                {"latent": n_z, "ee_target": POSE_DIM},
-                {"reference": self.spec.ref_dim},
+                *KnfDecoderGraph.io(self.knf),
                 "KNF decode of (latent, EE target in H) into the partial reference, clamped to its limits",
             ),
             "llc": Graph(
@@ -227,24 +215,7 @@ def export(stack: Stack, out: Path, check_rows: int = 256) -> dict:
     hashes = {}
     for name, g in graphs.items():
         path = out / f"{name}.onnx"
-        examples = tuple(torch.zeros((1, n)) for n in g.inputs.values())
-        g.module.eval()
-        with torch.no_grad(), warnings.catch_warnings():
-            # The normalisers' and limits' tensors become constants of the graph, as intended.
-            warnings.simplefilter("ignore", torch.jit.TracerWarning)
-            # The TorchScript-based exporter is chosen on purpose (see the module docstring).
-            warnings.simplefilter("ignore", DeprecationWarning)
-            torch.onnx.export(
-                g.module,
-                examples,
-                str(path),
-                input_names=list(g.inputs),
-                output_names=list(g.outputs),
-                dynamic_axes={n: {0: "batch"} for n in [*g.inputs, *g.outputs]},
-                opset_version=OPSET,
-                do_constant_folding=True,
-                dynamo=False,
-            )
+        export_graph(g.module, g.inputs, list(g.outputs), path)
         onnx.checker.check_model(str(path), full_check=True)  # well-formed, and its shapes infer
         hashes[name] = hashlib.sha256(path.read_bytes()).hexdigest()
     check = {"rows": check_rows, "max_abs_diff": verify(stack, out, check_rows)}
@@ -416,15 +387,3 @@ def _actions(stack: Stack) -> dict:
         },
         "arm": {"joints": list(spec.arm), "targets": "reference[3:] [rad], the KNF decoder's output"},
     }
-
-
-def session(path: Path, threads: int = 1):
-    """An ONNX Runtime session on ``threads`` CPU threads, run sequentially (one control step at a time)."""
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])

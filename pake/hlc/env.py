@@ -36,6 +36,7 @@ from pake.eval.metrics import orientation_error, planar_velocity_error, position
 from pake.hlc.bezier import WEIGHT_RANGE, sample_trajectory
 from pake.hlc.schedule import PoseTrajectory, TrajectorySequence, VelocitySchedule
 from pake.kinematics import PartialChain
+from pake.knf.onnx_decoder import Decoder, OnnxDecoder
 from pake.llc.env import LLCEnv, LLCEnvConfig, env_generator, one_env_only
 from pake.mdp.commands import N_TORSO, Commands, lerp_range
 from pake.mdp.frames import quat_wxyz_to_matrix
@@ -103,6 +104,7 @@ class SystemEnv(gym.Env):
         if cfg.decimation < 1:
             raise ValueError(f"decimation={cfg.decimation}: expected at least 1")
         self.cfg, self.knf, self.learner, self.num_envs = cfg, knf, learner, num_envs
+        self._decoder: Decoder | None = None
         self.latent_dim = 0 if knf is None else knf.latent_dim  # a baseline without a KNF (pake/eval/vbc.py)
         self.chain = PartialChain.from_spec(spec)  # random EE targets are FK poses of this chain
         self.llc_policy, self.hlc_policy = llc_policy, hlc_policy
@@ -147,8 +149,21 @@ class SystemEnv(gym.Env):
             return np.zeros(self.latent_dim)
         return latent_from_action(hlc_action, self.cfg)
 
+    @property
+    def decoder(self) -> Decoder:
+        """The KNF decode this env runs: in ONNX Runtime (pake/knf/onnx_decoder.py), built on first
+        use, since an env is pickled into its worker before it steps and a session cannot be.
+        ``pake bench hlc`` sets a :class:`~pake.knf.onnx_decoder.TorchDecoder` to compare."""
+        if self._decoder is None:
+            self._decoder = OnnxDecoder(self.knf)
+        return self._decoder
+
+    @decoder.setter
+    def decoder(self, decoder: Decoder) -> None:
+        self._decoder = decoder
+
     def decode(self, z: np.ndarray, pose: np.ndarray) -> np.ndarray:
-        return _decode_many(self.knf, z[None], pose[None], self.cfg.knf_clearance)[0]
+        return self.decoder(z[None], pose[None], self.cfg.knf_clearance)[0]
 
     def initial_reference(self, pose: np.ndarray) -> np.ndarray:
         """The partial reference an episode starts from (its arm's initial joints): the decode at
@@ -157,7 +172,7 @@ class SystemEnv(gym.Env):
 
     def references(self, rows: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """These envs' partial references for their coming LLC step, towards EE targets ``poses``."""
-        return _decode_many(self.knf, self.z[rows], poses, self.cfg.knf_clearance)
+        return self.decoder(self.z[rows], poses, self.cfg.knf_clearance)
 
     def trajectory(self, j: int = 0) -> PoseTrajectory:
         """Env ``j``'s EE target trajectory, drawn (or given) at its reset."""
@@ -344,13 +359,10 @@ class SystemEnv(gym.Env):
     def set_curriculum(self, factor: float) -> None:
         """HLC training keeps the LLC's curriculum at 1 (Sec. III-D.2); accepted for the trainer."""
 
+    def critic_slice(self, name: str) -> tuple[int, int]:
+        """The LLC env's (the system env's observation is the LLC's): what a state estimator of the
+        learning policy regresses (``llc_ppo.estimator`` / ``hlc_ppo.estimator``, pake/rl/estimator.py)."""
+        return self.llc.critic_slice(name)
+
     def close(self) -> None:
         self.llc.close()
-
-
-def _decode_many(knf, z: np.ndarray, poses: np.ndarray, clear: bool = False) -> np.ndarray:
-    """KNF decode of a batch of (z, EE pose) pairs into float64 partial references."""
-    with torch.no_grad():
-        z_t, p_t = torch.as_tensor(z, dtype=torch.float32), torch.as_tensor(poses, dtype=torch.float32)
-        q = knf.decode(z_t, p_t, clear=clear)
-    return q.double().numpy()
