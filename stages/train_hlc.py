@@ -194,12 +194,13 @@ def check_ablation(cfg: HLCTrainConfig, abl: Artifact, inputs: dict[str, Artifac
         if theirs != art.id:
             raise PakeError(f"{where}: trained on {name} {theirs}, this run's {name} is {art.id}")
     ours = json.loads(json.dumps(to_dict(cfg)))  # as the manifest holds it (tuples as lists)
-    # A manifest leaves out added fields at their defaults: compare whole envs, defaults filled in.
-    theirs = to_dict(from_dict(HLCEnvConfig, abl.config["env"], source=f"{where} config:"))
-    env_theirs = {k: v for k, v in json.loads(json.dumps(theirs)).items() if k not in HLC_ONLY_ENV}
+    # A manifest leaves out fields added since at their defaults: compare both configs as this
+    # code reads them, defaults filled in.
+    theirs = json.loads(json.dumps(to_dict(from_dict(HLCTrainConfig, abl.config, source=f"{where} config:"))))
+    env_theirs = {k: v for k, v in theirs["env"].items() if k not in HLC_ONLY_ENV}
     env_ours = {k: v for k, v in ours["env"].items() if k not in HLC_ONLY_ENV}
     env_bad = sorted(k for k in env_theirs.keys() | env_ours.keys() if env_theirs.get(k) != env_ours.get(k))
-    bad = [k for k in ABLATION_SHARED if abl.config.get(k) != ours[k]] + [f"env.{k}" for k in env_bad]
+    bad = [k for k in ABLATION_SHARED if theirs[k] != ours[k]] + [f"env.{k}" for k in env_bad]
     if bad:
         raise PakeError(
             f"{where}: trained with other {bad[0]} settings than this run (set them equal with --set {bad[0]}=…)"

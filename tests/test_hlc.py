@@ -12,6 +12,8 @@ import pytest
 from PIL import Image
 from rich.console import Console
 
+from pake.artifacts import ArtifactStore
+from pake.artifacts.identity import MANIFEST_HASH, manifest_hash
 from pake.errors import PakeError
 from pake.hlc.env import LATENT_SCALE, HLCEnvConfig, SystemEnv
 from pake.robot import load_spec
@@ -269,7 +271,6 @@ def test_evaluate_refuses_bad_inputs(pipeline, tmp_path):
 
 
 def test_render_hlc_draws_the_whole_system(pipeline, tmp_path):
-    from pake.artifacts import ArtifactStore
     from stages.render import render_hlc
 
     root, _, _, hlc = pipeline
@@ -297,7 +298,7 @@ def test_ablation_finetunes_only_the_llc_for_pakes_llc_budget(pipeline):
     assert art.config["ablation"] is True and not art.verify() and art.id != hlc.id
 
 
-def test_an_hlc_after_the_ablation_trains_only_the_hlc_on_its_frozen_llc(pipeline):
+def test_an_hlc_after_the_ablation_trains_only_the_hlc_on_its_frozen_llc(pipeline, tmp_path):
     """``--ablation``: PAKE's stage 3 is the (−)HLC run followed by the HLC, so PAKE and (−)HLC
     share one fine-tuned LLC (the ablation's, byte for byte) and differ only by the HLC."""
     root, knf, llc, hlc = pipeline
@@ -313,6 +314,21 @@ def test_an_hlc_after_the_ablation_trains_only_the_hlc_on_its_frozen_llc(pipelin
     # An added env field at its default is absent from the (−)HLC's manifest, and still compared.
     with pytest.raises(PakeError, match=r"--ablation .*other env\.knf_clearance settings"):
         train_hlc.run(opts(root, "env.knf_clearance=true"), knf.id, llc.id, ablation_ref=ablation.id)
+    # An (−)HLC trained before fields were added to llc_ppo records none of them: read at their
+    # defaults, it is the same LLC budget (a shipped ablation of older code stays usable).
+    older = tmp_path / "older"
+    shutil.copytree(ablation.path, older / "hlc" / ablation.id)
+    manifest = json.loads((older / "hlc" / ablation.id / "manifest.json").read_text())
+    for added in ("use_sde", "sde_sample_freq", "estimator", "estimator_lr", "estimator_epochs"):
+        del manifest["config"]["llc_ppo"][added]
+    manifest[MANIFEST_HASH] = manifest_hash(manifest)  # as that code sealed it
+    (older / "hlc" / ablation.id / "manifest.json").write_text(json.dumps(manifest))
+    older_ablation = ArtifactStore(older).load(ablation.id, "hlc")
+    assert "use_sde" not in older_ablation.config["llc_ppo"]
+    train_hlc.check_ablation(
+        train_hlc.resolve_config(train_hlc.HLCTrainConfig, train_hlc.PROFILES, opts(root)), older_ablation,
+        {"knf": knf, "llc": llc},
+    )  # fmt: skip
     # The HLC's own reward terms may differ.
     train_hlc.check_ablation(
         train_hlc.resolve_config(train_hlc.HLCTrainConfig, train_hlc.PROFILES, opts(root, "env.latent_penalty=1")),
