@@ -42,8 +42,9 @@ def test_a_row_decodes_alike_alone_and_in_a_batch(smoke_stack):
 
 
 def test_the_system_env_references_are_its_decoders(smoke_stack):
-    """A system env decodes its latents and EE targets with its ONNX decoder, at z = 0 at reset;
-    and it tells a state estimator where the LLC's critic holds the base velocity."""
+    """A system env decodes its latents and EE targets with its ONNX decoder, at z = 0 at reset,
+    and again only where they changed; and it tells a state estimator where the LLC's critic
+    holds the base velocity."""
     from pake.hlc.env import HLCEnvConfig, SystemEnv
     from pake.rl.frozen import FrozenPolicy
 
@@ -57,5 +58,21 @@ def test_the_system_env_references_are_its_decoders(smoke_stack):
         want = TorchDecoder(knf)(np.zeros((2, knf.latent_dim)), poses)
         assert np.max(np.abs(env.references(np.arange(2), poses) - want)) < TOL
         assert env.critic_slice("base_lin_vel") == env.llc.critic_slice("base_lin_vel")
+        # A row decodes again only when its latent or EE target changed since its last decode.
+        calls: list[int] = []
+        plain = TorchDecoder(knf)
+
+        def counting(z, p, clear=False):
+            calls.append(len(z))
+            return plain(z, p, clear)
+
+        env.decoder = counting
+        rows = np.arange(2)
+        first = env.references(rows, poses)
+        assert calls == [] and np.array_equal(first, env.references(rows, poses))  # unchanged since reset
+        env.z[1] = 0.1
+        again = env.references(rows, poses)
+        assert calls == [1] and np.array_equal(again[0], first[0]) and not np.array_equal(again[1], first[1])
+        assert np.max(np.abs(again[1] - plain(env.z[1:], poses[1:])[0])) == 0.0
     finally:
         env.close()

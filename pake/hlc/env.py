@@ -36,6 +36,7 @@ from pake.eval.metrics import orientation_error, planar_velocity_error, position
 from pake.hlc.bezier import WEIGHT_RANGE, sample_trajectory
 from pake.hlc.schedule import PoseTrajectory, TrajectorySequence, VelocitySchedule
 from pake.kinematics import PartialChain
+from pake.knf.normalize import POSE_DIM
 from pake.knf.onnx_decoder import Decoder, OnnxDecoder
 from pake.llc.env import LLCEnv, LLCEnvConfig, env_generator, one_env_only
 from pake.mdp.commands import N_TORSO, Commands, lerp_range
@@ -124,6 +125,10 @@ class SystemEnv(gym.Env):
         self.ref_applied = np.zeros((n, spec.ref_dim))  # acting in the last LLC step
         self.has_applied = np.zeros(n, dtype=bool)  # no smoothness penalty on an episode's first step
         self.z = np.zeros((n, self.latent_dim))
+        # The inputs and output of each env's last decode (NaN: none yet, never equal to an input).
+        self._decoded_z = np.full((n, self.latent_dim), np.nan)
+        self._decoded_pose = np.full((n, POSE_DIM), np.nan)
+        self._decoded_ref = np.zeros((n, spec.ref_dim))
         self.err_sum = np.zeros((n, 2 + len(self.ALL_STEP_ERRORS)))  # see _record_errors
         self.err_n = np.zeros(n, dtype=np.int64)
 
@@ -172,7 +177,16 @@ class SystemEnv(gym.Env):
 
     def references(self, rows: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """These envs' partial references for their coming LLC step, towards EE targets ``poses``."""
-        return self.decoder(self.z[rows], poses, self.cfg.knf_clearance)
+        z = self.z[rows]
+        # A row whose latent and EE target are those of its last decode keeps that reference: with
+        # fixed EE targets (Table I's protocol) the HLC's latent holds for ``decimation`` LLC steps,
+        # and at z = 0 (the (−)HLC) for the whole episode.
+        fresh = ~(np.all(self._decoded_z[rows] == z, axis=-1) & np.all(self._decoded_pose[rows] == poses, axis=-1))
+        if fresh.any():
+            todo = rows[fresh]
+            self._decoded_ref[todo] = self.decoder(z[fresh], poses[fresh], self.cfg.knf_clearance)
+            self._decoded_z[todo], self._decoded_pose[todo] = z[fresh], poses[fresh]
+        return self._decoded_ref[rows].copy()
 
     def trajectory(self, j: int = 0) -> PoseTrajectory:
         """Env ``j``'s EE target trajectory, drawn (or given) at its reset."""
