@@ -178,9 +178,10 @@ class SystemEnv(gym.Env):
     def references(self, rows: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """These envs' partial references for their coming LLC step, towards EE targets ``poses``."""
         z = self.z[rows]
-        # A row whose latent and EE target are those of its last decode keeps that reference: with
-        # fixed EE targets (Table I's protocol) the HLC's latent holds for ``decimation`` LLC steps,
-        # and at z = 0 (the (−)HLC) for the whole episode.
+        # A row whose latent and EE target are bit for bit those of its last decode keeps that
+        # reference: the HLC's latent holds for ``decimation`` LLC steps, and z = 0 (the (−)HLC) for
+        # the whole episode. A fixed EE target's pose repeats only at some steps: its Bézier curve
+        # rounds differently over t.
         fresh = ~(np.all(self._decoded_z[rows] == z, axis=-1) & np.all(self._decoded_pose[rows] == poses, axis=-1))
         if fresh.any():
             todo = rows[fresh]
