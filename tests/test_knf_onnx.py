@@ -43,7 +43,7 @@ def test_a_row_decodes_alike_alone_and_in_a_batch(smoke_stack):
 
 def test_the_system_env_references_are_its_decoders(smoke_stack):
     """A system env decodes its latents and EE targets with its ONNX decoder, at z = 0 at reset,
-    and again only where they changed; and it tells a state estimator where the LLC's critic
+    and again only where their float32 values changed; and it tells a state estimator where the LLC's critic
     holds the base velocity."""
     from pake.hlc.env import HLCEnvConfig, SystemEnv
     from pake.rl.frozen import FrozenPolicy
@@ -70,6 +70,9 @@ def test_the_system_env_references_are_its_decoders(smoke_stack):
         rows = np.arange(2)
         first = env.references(rows, poses)
         assert calls == [] and np.array_equal(first, env.references(rows, poses))  # unchanged since reset
+        # The decode is float32: a fixed target's pose whose float64 Bézier rounding wobbles is
+        # still the same input.
+        assert np.array_equal(first, env.references(rows, poses * (1 + 1e-13))) and calls == []
         env.z[1] = 0.1
         again = env.references(rows, poses)
         assert calls == [1] and np.array_equal(again[0], first[0]) and not np.array_equal(again[1], first[1])

@@ -125,9 +125,10 @@ class SystemEnv(gym.Env):
         self.ref_applied = np.zeros((n, spec.ref_dim))  # acting in the last LLC step
         self.has_applied = np.zeros(n, dtype=bool)  # no smoothness penalty on an episode's first step
         self.z = np.zeros((n, self.latent_dim))
-        # The inputs and output of each env's last decode (NaN: none yet, never equal to an input).
-        self._decoded_z = np.full((n, self.latent_dim), np.nan)
-        self._decoded_pose = np.full((n, POSE_DIM), np.nan)
+        # The inputs of each env's last decode as the decoder sees them (float32; NaN: none yet,
+        # never equal to an input), and its output.
+        self._decoded_z = np.full((n, self.latent_dim), np.nan, np.float32)
+        self._decoded_pose = np.full((n, POSE_DIM), np.nan, np.float32)
         self._decoded_ref = np.zeros((n, spec.ref_dim))
         self.err_sum = np.zeros((n, 2 + len(self.ALL_STEP_ERRORS)))  # see _record_errors
         self.err_n = np.zeros(n, dtype=np.int64)
@@ -177,11 +178,10 @@ class SystemEnv(gym.Env):
 
     def references(self, rows: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """These envs' partial references for their coming LLC step, towards EE targets ``poses``."""
-        z = self.z[rows]
-        # A row whose latent and EE target are bit for bit those of its last decode keeps that
-        # reference: the HLC's latent holds for ``decimation`` LLC steps, and z = 0 (the (−)HLC) for
-        # the whole episode. A fixed EE target's pose repeats only at some steps: its Bézier curve
-        # rounds differently over t.
+        # The decoder runs in float32. A row whose latent and EE target round to those of its last
+        # decode keeps that reference: the HLC's latent holds for ``decimation`` LLC steps, z = 0
+        # (the (−)HLC) for the whole episode, and a fixed EE target for all of it.
+        z, poses = self.z[rows].astype(np.float32), np.asarray(poses, np.float32)
         fresh = ~(np.all(self._decoded_z[rows] == z, axis=-1) & np.all(self._decoded_pose[rows] == poses, axis=-1))
         if fresh.any():
             todo = rows[fresh]
