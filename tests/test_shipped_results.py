@@ -1,5 +1,5 @@
 """The shipped Table I reproduces: the shipped report's command, rerun from the shipped artifacts
-on this machine, gives every one of its episodes again (slow: four methods, ≈ 16 min on 2 cores).
+on this machine, gives every one of its episodes again (slow: five methods, ≈ 20 min on 2 cores).
 
 The whole report is rerun, not a subset: an episode's numbers depend on what it is batched with.
 Each worker steps 16 episodes together, and a batched matrix product may round a row differently
