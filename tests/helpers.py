@@ -25,6 +25,17 @@ from stages.common import StageOptions
 REPO = Path(__file__).resolve().parents[1]
 SPEC = REPO / "robot_description" / "aliengo_z1.toml"
 URDF = REPO / "robot_description" / "aliengo_z1.urdf"
+
+
+def default_sigint() -> None:
+    """``preexec_fn`` for a child that a test interrupts with SIGINT: a shell's background job
+    (``make test &``) starts with SIGINT ignored, which its children inherit, and Python then
+    installs no KeyboardInterrupt handler; Ctrl-C at a terminal never meets that state."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 TINY = ("n_pairs=1000", "shard_size=300", "fk_batch=128")  # 4 shards, the last one short, 3 FK chunks each
 
 

@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-from helpers import REPO, Payload
+from helpers import REPO, Payload, default_sigint
 from rich.console import Console
 
 from pake.artifacts import ArtifactStore
@@ -598,7 +598,13 @@ def test_a_killed_train_llc_process_continues_on_the_plain_rerun(tmp_path, sig):
     args += [a for s in sets for a in ("--set", s)]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     proc = subprocess.Popen(
-        args, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        args,
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+        preexec_fn=default_sigint,
     )
     state, deadline = None, time.time() + 120
     try:

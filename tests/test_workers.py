@@ -10,7 +10,7 @@ import subprocess
 import sys
 import time
 
-from helpers import REPO
+from helpers import REPO, default_sigint
 
 # The parent as `pake evaluate` runs it: main() around a pool of sleeping workers.
 SCRIPT = """
@@ -46,6 +46,7 @@ def _start(tmp_path) -> tuple[subprocess.Popen, list[int]]:
         text=True,
         env=env,
         start_new_session=True,  # its own process group, as a terminal's foreground job
+        preexec_fn=default_sigint,
     )
     pids = [int(p) for p in proc.stdout.readline().split()]
     assert len(pids) == 2
