@@ -14,6 +14,7 @@ from helpers import error_line, run_main, stage_opts
 
 from pake.artifacts import ArtifactStore
 from pake.errors import PakeError
+from pake.eval import report
 from pake.eval.methods import METHODS
 from pake.eval.metrics import feasible_workspace, hull_volume_outside_box, paired_bootstrap, succeeded
 from pake.robot import load_spec
@@ -94,7 +95,7 @@ def test_paired_bootstrap_columns_and_nans():
 # ---- every episode enters every number ---------------------------------------------------------------
 def summary(fell: bool, settled: dict | None, whole: dict) -> dict:
     nan = float("nan")
-    errors = settled or dict.fromkeys(evaluate.METRICS, nan)
+    errors = settled or dict.fromkeys(report.METRICS, nan)
     return {"fell": fell, "arm_contact": False, "errors": errors, "errors_all": whole}
 
 
@@ -105,7 +106,7 @@ def episode(i: int, xyz) -> dict:
 def test_an_episode_that_falls_before_settling_is_scored_over_all_its_steps():
     whole = {"ee_pos": 0.3, "ee_ori": 0.4, "vel_xy": 0.5, "yaw_rate": 0.6}
     rec = evaluate._record("PAKE", episode(0, [0.5, 0, 0.5]), summary(True, None, whole))
-    assert {k: rec[k] for k in evaluate.METRICS} == whole and not rec["settled"] and not rec["success"]
+    assert {k: rec[k] for k in report.METRICS} == whole and not rec["settled"] and not rec["success"]
     settled = {"ee_pos": 0.05, "ee_ori": 0.1, "vel_xy": 0.2, "yaw_rate": 0.1}
     rec = evaluate._record("PAKE", episode(1, [0.5, 0, 0.5]), summary(False, settled, whole))
     assert rec["ee_pos"] == 0.05 and rec["settled"] and rec["success"]
@@ -129,7 +130,7 @@ def synthetic_records() -> list[dict]:
 
 
 def test_build_table_counts_every_episode_and_compares_pairs():
-    table = evaluate.build_table(synthetic_records(), ["A", "B"], SPEC, seed=0)
+    table = report.build_table(synthetic_records(), ["A", "B"], SPEC, seed=0)
     a, b = table["A"], table["B"]
     assert a["errors"]["ee_pos"]["n"] == b["errors"]["ee_pos"]["n"] == 12  # the early fall is counted
     assert b["fall_rate"] == pytest.approx(1 / 12) and b["fell_before_settling"] == 1
@@ -149,23 +150,23 @@ def test_report_files_and_text(tmp_path):
     records = synthetic_records()
     cfg = evaluate.EvaluateConfig(episodes=12, methods=("PAKE", "(-)HLC on PAKE's LLC"))
     renamed = [{**r, "method": {"A": "PAKE", "B": "(-)HLC on PAKE's LLC"}[r["method"]]} for r in records]
-    table = evaluate.build_table(renamed, cfg.methods, SPEC, seed=0)
-    evaluate.write_outputs(tmp_path, renamed, table, cfg, SPEC, "local")
+    table = report.build_table(renamed, cfg.methods, SPEC, seed=0)
+    report.write_outputs(tmp_path, renamed, table, cfg, SPEC, "local", evaluate.PROFILES["paper"]["episodes"])
     for name in ("table_i.md", "table_i.csv", "table_i.json", "episodes.csv", "violin.png", "errors_3d.png"):
         assert (tmp_path / name).stat().st_size > 0, name
-    report = (tmp_path / "report.md").read_text()
-    assert "![errors over the workspace](errors_3d.png)" in report and "![violin plot](violin.png)" in report
-    assert "(-)HLC on PAKE's LLC − PAKE | +0.010 [+0.010, +0.010] ≠ 0" in report
-    assert "profile local; the paper profile evaluates 4000" in report
-    assert "meets no workspace threshold" in report and "all its steps from the start" in report
+    text = (tmp_path / "report.md").read_text()
+    assert "![errors over the workspace](errors_3d.png)" in text and "![violin plot](violin.png)" in text
+    assert "(-)HLC on PAKE's LLC − PAKE | +0.010 [+0.010, +0.010] ≠ 0" in text
+    assert "profile local; the paper profile evaluates 4000" in text
+    assert "meets no workspace threshold" in text and "all its steps from the start" in text
     assert evaluate.PROFILES["paper"]["episodes"] == 4000  # paper Sec. IV-B
 
 
 def test_nominal_footprint_from_the_urdf():
-    feet = evaluate.nominal_feet(SPEC)
+    feet = report.nominal_feet(SPEC)
     assert feet.shape == (4, 2)
     assert (feet[:, 0] > 0).sum() == 2 and (feet[:, 1] > 0).sum() == 2  # two front, two left
-    size = evaluate.torso_box(SPEC)
+    size = report.torso_box(SPEC)
     assert np.all(np.abs(feet[:, 0]) < size[0])  # the feet stand under the torso's length
 
 
