@@ -31,6 +31,7 @@ from pake.mdp.curriculum import CurriculumConfig, range_growth
 from pake.mdp.frames import quat_wxyz_to_matrix
 from pake.mdp.observations import ObservationBuilder, ObservationConfig
 from pake.mdp.randomization import RandomizationConfig, sample_randomization
+from pake.mdp.reference_motion import ReferenceMotion
 from pake.mdp.rewards import Reward, RewardConfig
 from pake.mdp.terminations import TerminationConfig, fallen
 from pake.robot import RobotSpec
@@ -150,6 +151,7 @@ class LLCEnv(gym.Env):
         self.q_target = np.zeros((n, n_joints))
         self.actions = np.zeros((n, cfg.obs.action_history, self.n_legs))
         self.steps = np.zeros(n, dtype=np.int64)
+        self.motions: list[ReferenceMotion | None] = [None] * n  # a moving episode's reference, else None
         self.episodes = _Episodes(n, len(self.reward.names), len(self.ERRORS))
         self._context_now: StepContext | None = None  # set by every reset_env and step_batch
 
@@ -218,10 +220,13 @@ class LLCEnv(gym.Env):
         ``commands``, a :class:`Commands`); returns env ``j``'s observation and an info dict."""
         rng = env_generator(self.rngs, j, seed)
         given = (options or {}).get("commands")
+        self.motions[j] = None  # given commands (the system env, evaluations) are held or set from outside
         if given:
             cmd = copy.deepcopy(given)
         else:
-            cmd = self.sampler.sample(rng, range_growth(self.cfg.curriculum, self.lambda_c))
+            u = range_growth(self.cfg.curriculum, self.lambda_c)
+            cmd = self.sampler.sample(rng, u)
+            self.motions[j] = self.sampler.motion(rng, u, cmd, self.max_steps, self.cfg.world.control_dt)
         rand = sample_randomization(rng, self.cfg.randomization, len(self.robot.actuated))
         world = self.worlds[j]
         world.set_ground_friction(rand.ground_friction)
@@ -267,7 +272,16 @@ class LLCEnv(gym.Env):
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         for j in map(int, np.flatnonzero(terminated | truncated)):
             infos[j][self.EPISODE_KEY] = self._episode_summary(j, bool(terminated[j]))
+        self._move_references(np.flatnonzero(~(terminated | truncated)))
         return self.observation_batch(), reward, terminated, truncated, infos
+
+    def _move_references(self, rows: np.ndarray) -> None:
+        """The next step's reference of these envs' moving episodes (the system env sets its
+        own the same way, after the step: :meth:`set_reference`)."""
+        moving = [j for j in rows if self.motions[j] is not None]
+        if moving:
+            ref, pose = zip(*(self.motions[j].at(self.steps[j]) for j in moving))
+            self.set_reference(np.stack(ref), np.stack(pose), np.array(moving))
 
     # ---- what a subclass changes (pake/umi/env.py) ----------------------------------------
     def _set_joint_targets(self, a: np.ndarray) -> None:

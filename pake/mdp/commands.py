@@ -3,7 +3,8 @@
 c_vel = (vx, vy, wz) and c_base = (h, roll, pitch) are sampled at the start of an episode and
 held. Ranges grow with the curriculum's range growth u ∈ [0, 1] from a start box to the paper's full
 ranges. The arm's nominal joints are sampled around the home posture (Sec. III-C.1); together
-with c_base they form the partial reference, whose FK gives the EE target in H.
+with c_base they form the partial reference, whose FK gives the EE target in H. Optionally (not
+the paper's) a share of episodes gets a moving reference instead (``moving_prob``).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from pake.errors import PakeError
 from pake.kinematics import PartialChain
 from pake.kinematics.rotations import quat_to_matrix
 from pake.kinematics.self_collision import ArmBodyCollision
+from pake.mdp.reference_motion import ReferenceMotion, sample_motion
 from pake.robot import RobotSpec
 from pake.robot.spec import TORSO_REF_NAMES
 
@@ -48,13 +50,24 @@ class CommandRanges:
     arm_avoid_body: bool = added_field(False)
     standing_prob: float = 0.1  # share of episodes with a zero velocity command
     standing_speed: float = 0.1  # |c_vel| below this counts as standing (reward factor s)
+    # Share of episodes whose partial reference moves through waypoints (pake/mdp/reference_motion.py;
+    # not the paper's): holds of U(moving_hold_s) s and eased moves of logU(moving_move_s) s in turn.
+    moving_prob: float = added_field(0.0)
+    moving_move_s: tuple[float, float] = added_field((0.05, 3.0))
+    moving_hold_s: tuple[float, float] = added_field((0.0, 2.0))
 
     def validate(self, key: str) -> None:
         """Range checks before any env starts (``key``: e.g. ``env.commands``)."""
-        for name in ("arm_uniform_prob", "standing_prob"):
+        for name in ("arm_uniform_prob", "standing_prob", "moving_prob"):
             ranges.share(f"{key}.{name}", getattr(self, name))
         ranges.non_negative(f"{key}.arm_std", self.arm_std)
         ranges.non_negative(f"{key}.standing_speed", self.standing_speed)
+        low, high = self.moving_move_s
+        ranges.positive(f"{key}.moving_move_s[0]", low)
+        ranges.between(f"{key}.moving_move_s[1]", high, low)
+        low, high = self.moving_hold_s
+        ranges.non_negative(f"{key}.moving_hold_s[0]", low)
+        ranges.between(f"{key}.moving_hold_s[1]", high, low)
 
 
 @dataclass
@@ -120,15 +133,45 @@ class CommandSampler:
         u = float(np.clip(u, 0.0, 1.0))
         standing = rng.random() < r.standing_prob
         vel = np.zeros(3) if standing else np.array([rng.uniform(*lerp_range(x, u)) for x in (r.vx, r.vy, r.wz)])
+        ref = self.reference(rng, u)
+        cmd = Commands(
+            vel=vel, base=ref[:N_TORSO], arm=ref[N_TORSO:], standing=bool(np.linalg.norm(vel) < r.standing_speed)
+        )
+        self.set_ee_target(cmd)
+        return cmd
+
+    def reference(self, rng: np.random.Generator, u: float) -> np.ndarray:
+        """A partial reference (h, roll, pitch, arm joints) of the ranges grown to ``u``: the
+        episode's, or a waypoint of a moving one (pake/mdp/reference_motion.py)."""
+        r = self.ranges
         base = np.array([rng.uniform(*lerp_range(x, u)) for x in (r.height, r.roll, r.pitch)])
         arm = np.clip(
             self.spec.nominal_arm + rng.normal(0.0, r.arm_std, len(self.arm_low)), self.arm_low, self.arm_high
         )
         if r.arm_uniform_prob > 0.0 and rng.random() < r.arm_uniform_prob:  # no draw at 0: old runs replay
             arm = self._uniform_arm(rng)
-        cmd = Commands(vel=vel, base=base, arm=arm, standing=bool(np.linalg.norm(vel) < r.standing_speed))
-        self.set_ee_target(cmd)
-        return cmd
+        return np.concatenate((base, arm))
+
+    def motion(
+        self, rng: np.random.Generator, u: float, cmd: Commands, steps: int, dt: float
+    ) -> ReferenceMotion | None:
+        """A moving reference from ``cmd``'s for an episode of ``steps`` control steps, drawn in
+        ``moving_prob`` of the episodes; None: the reference is held (no draw at 0: old runs replay)."""
+        r = self.ranges
+        if r.moving_prob == 0.0 or rng.random() >= r.moving_prob:
+            return None
+        return sample_motion(
+            rng,
+            cmd.reference,
+            lambda g: self.reference(g, u),
+            self.chain,
+            steps,
+            dt,
+            r.moving_move_s,
+            r.moving_hold_s,
+            in_body=None if self.body_check is None else self.body_check.check,
+            n_torso=N_TORSO,
+        )
 
     def _uniform_arm(self, rng: np.random.Generator) -> np.ndarray:
         """Arm targets uniform over the reference's arm ranges; clear of the body with ``arm_avoid_body``."""
