@@ -123,6 +123,16 @@ def eval_llc(
             "(the KNF never decodes them); without it they stay in, as the arm's joint ranges allow.",
         ),
     ] = False,
+    moving_prob: Annotated[
+        float,
+        typer.Option(
+            "--moving-prob",
+            metavar="P",
+            help="Share of episodes whose partial reference moves through waypoints of the same command "
+            "distribution, held and eased in turn (0 = held all episode, the paper's protocol; 1 = always "
+            "moving, like the KNF's references under moving EE targets).",
+        ),
+    ] = 0.0,
 ) -> None:
     """Evaluate an LLC: tracking errors (after 2 s settling), fall rate and power over seeded episodes."""
     import json
@@ -136,6 +146,7 @@ def eval_llc(
     cfg = LLCEvalConfig(
         episodes=episodes, seed=seed or 0, workers=workers, commands_file=commands, out_dir=out_dir,
         curriculum=curriculum, arm_uniform_prob=arm_uniform_prob, arm_avoid_body=arm_avoid_body,
+        moving_prob=moving_prob,
     )  # fmt: skip
     res = evaluate_llc(llc, store, robot, cfg, err)
     if as_json:

@@ -43,20 +43,23 @@ def _run_episodes(job: tuple) -> list[dict]:
     """One worker's episodes, ``LOCKSTEP`` at a time in one batched LLC env. Each episode is
     seeded on its own, so the grouping changes no commands; once the queue is empty, slots
     without an episode step on idle (their results unused)."""
-    llc_dir, robot, env_cfg, items, trace_index = job
+    llc_dir, robot, env_cfg, items, trace_index, u = job
     import torch
 
     torch.set_num_threads(1)
     policy = FrozenPolicy.load(llc_dir)
-    env = LLCEnv(load_spec(robot), env_cfg, num_envs=min(LOCKSTEP, len(items)))
+    spec = load_spec(robot)
+    env = LLCEnv(spec, env_cfg, num_envs=min(LOCKSTEP, len(items)))
     env.set_curriculum(1.0)
+    sampler = CommandSampler(spec, env_cfg.commands)
     dt = env_cfg.world.control_dt
     queue, active, records = list(items), {}, []
     obs = {k: np.zeros((env.num_envs, *space.shape), np.float32) for k, space in env.observation_space.items()}
 
     def start(j: int) -> None:
         index, seed, cmd = item = queue.pop(0)
-        first, _ = env.reset_env(j, seed=seed, options={"commands": cmd})
+        motion = episode_motion(sampler, seed, u, cmd, env.max_steps, dt)
+        first, _ = env.reset_env(j, seed=seed, options={"commands": cmd, "motion": motion})
         for k in obs:
             obs[k][j] = first[k]
         active[j] = (item, [] if index == trace_index else None)
@@ -72,6 +75,7 @@ def _run_episodes(job: tuple) -> list[dict]:
             if trace is not None:
                 trace.append(
                     [env.steps[j] * dt, *c.lin_vel_h[j, :2], c.ang_vel_h[j, 2], c.height[j], c.roll[j], c.pitch[j]]
+                    + [*env.cmd.vel[j], *env.cmd.base[j]]  # the commands of the step (a moving reference moves)
                 )
         for j in np.flatnonzero(terminated | truncated):
             if j not in active:
@@ -82,6 +86,12 @@ def _run_episodes(job: tuple) -> list[dict]:
                 start(j)
     env.close()
     return records
+
+
+def episode_motion(sampler: CommandSampler, seed: int, u: float, cmd: Commands, steps: int, dt: float):
+    """The episode's moving reference (``--moving-prob``; None: held), from a stream of its own
+    seeded by the episode's seed, so the commands are those of the same seed with held references."""
+    return sampler.motion(np.random.default_rng((seed, 1)), u, cmd, steps, dt)
 
 
 def _record(index: int, seed: int, cmd: Commands, ep: dict, trace: list | None) -> dict:
@@ -118,6 +128,8 @@ class LLCEvalConfig:
     has been trained on so far). ``arm_uniform_prob``: the share of episodes with arm targets
     over the whole arm range (whatever the LLC was trained with, so that LLCs compare);
     ``arm_avoid_body``: those targets are drawn clear of the body, as the KNF's dataset is.
+    ``moving_prob``: the share of episodes whose partial reference moves through waypoints
+    (pake/mdp/reference_motion.py; 0: every reference held, the paper's protocol).
     ``commands_file``: the episodes' commands from a file instead (one episode each)."""
 
     episodes: int = 200
@@ -128,6 +140,7 @@ class LLCEvalConfig:
     curriculum: float = 1.0
     arm_uniform_prob: float = 0.0
     arm_avoid_body: bool = False
+    moving_prob: float = 0.0
 
     def check(self) -> None:
         """The flags' ranges, before the LLC is hashed and the episodes run."""
@@ -140,6 +153,8 @@ class LLCEvalConfig:
             check_writable_dir(self.out_dir, "--out")
         if not 0.0 <= self.arm_uniform_prob <= 1.0:
             raise PakeError(f"--arm-uniform-prob {self.arm_uniform_prob}: expected a share in [0, 1]")
+        if not 0.0 <= self.moving_prob <= 1.0:
+            raise PakeError(f"--moving-prob {self.moving_prob}: expected a share in [0, 1]")
 
 
 def evaluate_llc(llc_ref: str, store: ArtifactStore, robot: str, cfg: LLCEvalConfig, console) -> dict:
@@ -163,19 +178,23 @@ def evaluate_llc(llc_ref: str, store: ArtifactStore, robot: str, cfg: LLCEvalCon
     env_cfg = replace(
         env_cfg,
         commands=replace(
-            env_cfg.commands, standing_prob=0.0, arm_uniform_prob=arm_uniform_prob, arm_avoid_body=arm_avoid_body
+            env_cfg.commands,
+            standing_prob=0.0,
+            arm_uniform_prob=arm_uniform_prob,
+            arm_avoid_body=arm_avoid_body,
+            moving_prob=cfg.moving_prob,
         ),
     )
     sampler = CommandSampler(spec, env_cfg.commands)
     if commands_file is not None:
         cmds: list[Commands] = load_commands(commands_file, sampler)
         episodes = len(cmds)
-    else:
+    u = range_growth(env_cfg.curriculum, curriculum)
+    if commands_file is None:
         rng = np.random.default_rng(seed)
-        u = range_growth(env_cfg.curriculum, curriculum)
         cmds = [sampler.sample(rng, u=u) for _ in range(episodes)]
     items = [(i, seed * 100_003 + i, c) for i, c in enumerate(cmds)]
-    jobs = [(llc_dir, robot, env_cfg, items[w::workers], 0) for w in range(workers) if items[w::workers]]
+    jobs = [(llc_dir, robot, env_cfg, items[w::workers], 0, u) for w in range(workers) if items[w::workers]]
     console.print(f"evaluating llc {llc_id}: {episodes} episodes of {env_cfg.episode_s:.0f} s on {len(jobs)} worker(s)")
     if len(jobs) == 1:
         results = [_run_episodes(jobs[0])]
@@ -191,6 +210,7 @@ def evaluate_llc(llc_ref: str, store: ArtifactStore, robot: str, cfg: LLCEvalCon
         "commands": str(commands_file) if commands_file else _ranges_label(curriculum),
         "arm_uniform_prob": arm_uniform_prob,
         "arm_avoid_body": arm_avoid_body,
+        "moving_prob": cfg.moving_prob,
         "settle_s": env_cfg.settle_s,
         "episode_s": env_cfg.episode_s,
         "errors": {k: {**stats(np.array([r[f"err_{k}"] for r in records], float)), "unit": UNITS[k]} for k in ERRORS},
@@ -205,23 +225,23 @@ def evaluate_llc(llc_ref: str, store: ArtifactStore, robot: str, cfg: LLCEvalCon
         w = csv.DictWriter(f, fieldnames=list(records[0]))
         w.writeheader()
         w.writerows(records)
-    plot_trace(np.array(trace), cmds[0], out_dir / "episode0.png", env_cfg.settle_s)
+    plot_trace(np.array(trace), out_dir / "episode0.png", env_cfg.settle_s)
     summary["outputs"] = [str(out_dir / n) for n in ("eval_llc.json", "episodes.csv", "episode0.png")]
     return summary
 
 
-def plot_trace(trace: np.ndarray, cmd: Commands, path: Path, settle_s: float) -> None:
+def plot_trace(trace: np.ndarray, path: Path, settle_s: float) -> None:
+    """Episode 0: each tracked quantity and its command over time (a moving reference moves)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     names = ["vx [m/s]", "vy [m/s]", "wz [rad/s]", "height [m]", "roll [rad]", "pitch [rad]"]
-    targets = [*cmd.vel, *cmd.base]
     fig, axes = plt.subplots(2, 3, figsize=(13, 6), sharex=True)
     for i, ax in enumerate(axes.flat):
         ax.plot(trace[:, 0], trace[:, i + 1], label="actual")
-        ax.axhline(targets[i], color="tab:red", ls="--", label="command")
+        ax.plot(trace[:, 0], trace[:, i + 7], color="tab:red", ls="--", label="command")
         ax.axvspan(0, settle_s, color="0.9", label="settling")
         ax.set_title(names[i])
         ax.grid(alpha=0.3)

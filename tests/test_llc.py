@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import functools
 import io
 import json
@@ -556,6 +557,33 @@ def test_eval_llc_can_sample_arm_targets_over_the_whole_arm_range(smoke_llc, tmp
     assert res["arm_uniform_prob"] == 1.0
     with pytest.raises(PakeError, match="--arm-uniform-prob"):
         eval_llc(art, store, quiet, episodes=4, out_dir=tmp_path / "f", arm_uniform_prob=1.5)
+
+
+def test_eval_llc_with_moving_references_keeps_the_commands_and_moves_the_reference(smoke_llc, tmp_path):
+    """--moving-prob 1: the same seeded commands as with held references, each episode with a
+    moving reference of its own seed (none at 0); refused outside [0, 1]."""
+    from pake.mdp.commands import CommandRanges, CommandSampler
+    from stages.eval_llc import episode_motion
+
+    root, art = smoke_llc
+    store, quiet = ArtifactStore(root), Console(file=io.StringIO())
+    held = eval_llc(art, store, quiet, episodes=2, out_dir=tmp_path / "held")
+    moving = eval_llc(art, store, quiet, episodes=2, out_dir=tmp_path / "moving", moving_prob=1.0)
+    assert moving["moving_prob"] == 1.0 and held["moving_prob"] == 0.0
+    rows = [list(csv.DictReader(open(tmp_path / d / "episodes.csv"))) for d in ("held", "moving")]
+    for a, b in zip(*rows):
+        assert [a[k] for k in ("vx", "vy", "wz", "h", "roll_cmd", "pitch_cmd")] == [
+            b[k] for k in ("vx", "vy", "wz", "h", "roll_cmd", "pitch_cmd")
+        ]
+    sampler = CommandSampler(SPEC, CommandRanges(moving_prob=1.0))
+    cmd = sampler.sample(np.random.default_rng(0), 1.0)
+    a, b = (episode_motion(sampler, 5, 1.0, cmd, 200, 0.01) for _ in range(2))
+    assert a is not None and b is not None and np.ptp(a.refs, axis=0).max() > 0.0
+    np.testing.assert_array_equal(a.refs, b.refs)  # one seed, one motion
+    np.testing.assert_array_equal(a.refs[0], cmd.reference)  # it starts from the episode's reference
+    assert episode_motion(CommandSampler(SPEC, CommandRanges()), 5, 1.0, cmd, 200, 0.01) is None
+    with pytest.raises(PakeError, match="--moving-prob"):
+        eval_llc(art, store, quiet, episodes=2, out_dir=tmp_path / "bad", moving_prob=-0.1)
 
 
 def test_init_from_carries_an_llc_over_to_a_corrected_robot(smoke_llc, tmp_path):

@@ -217,12 +217,15 @@ class LLCEnv(gym.Env):
     # ---- the batch --------------------------------------------------------------------
     def reset_env(self, j: int, seed: int | None = None, options: dict | None = None):
         """Start a new episode in env ``j`` (reseeding its generator if ``seed`` is given; options:
-        ``commands``, a :class:`Commands`); returns env ``j``'s observation and an info dict."""
+        ``commands``, a :class:`Commands`, and with them ``motion``, a :class:`ReferenceMotion`
+        starting from their reference); returns env ``j``'s observation and an info dict."""
         rng = env_generator(self.rngs, j, seed)
         given = (options or {}).get("commands")
-        self.motions[j] = None  # given commands (the system env, evaluations) are held or set from outside
         if given:
             cmd = copy.deepcopy(given)
+            # Given commands are held unless a motion comes with them (eval-llc --moving-prob); the
+            # system env sets its references from outside.
+            self.motions[j] = (options or {}).get("motion")
         else:
             u = range_growth(self.cfg.curriculum, self.lambda_c)
             cmd = self.sampler.sample(rng, u)
