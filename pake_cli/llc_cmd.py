@@ -170,13 +170,18 @@ def eval_llc(
         out.print(f"wrote {f}", soft_wrap=True)
 
 
-def _command(vx, vy, wz, h, roll, pitch) -> dict | None:
+def _command(vx, vy, wz, h, roll, pitch, arm: str | None = None) -> dict | None:
+    """The flags' command: velocity and torso (all six or none: sampled), the arm's targets."""
     given = [v is not None for v in (vx, vy, wz, h, roll, pitch)]
-    if not any(given):
-        return None
-    if not all(given):
+    if any(given) and not all(given):
         raise PakeError("--vx/--vy/--wz/--h/--roll/--pitch: give all six or none (none samples a command)")
-    return {"vel": [vx, vy, wz], "base": [h, roll, pitch]}
+    command: dict = {"vel": [vx, vy, wz], "base": [h, roll, pitch]} if all(given) else {}
+    if arm is not None:
+        try:
+            command["arm"] = [float(v) for v in arm.split(",")]
+        except ValueError:
+            raise PakeError(f"--arm {arm}: expected comma-separated joint angles [rad], e.g. 0,1.5,-1,0,0,0") from None
+    return command or None
 
 
 Vx = Annotated[Optional[float], typer.Option("--vx", help="Forward velocity command [m/s] (heading frame).")]
@@ -185,6 +190,15 @@ Wz = Annotated[Optional[float], typer.Option("--wz", help="Yaw-rate command [rad
 H = Annotated[Optional[float], typer.Option("--h", help="Torso height command [m].")]
 Roll = Annotated[Optional[float], typer.Option("--roll", help="Torso roll command [rad].")]
 Pitch = Annotated[Optional[float], typer.Option("--pitch", help="Torso pitch command [rad].")]
+Arm = Annotated[
+    Optional[str],
+    typer.Option(
+        "--arm",
+        metavar="Q1,...,Q6",
+        help="Arm joint targets [rad], the spec's arm joints in order (default: the home posture; with "
+        "no velocity and torso flags, those are sampled).",
+    ),
+]
 Robot = Annotated[str, typer.Option(help="Robot spec the policy was trained for.")]
 
 
@@ -206,6 +220,7 @@ def render(
     h: H = None,
     roll: Roll = None,
     pitch: Pitch = None,
+    arm: Arm = None,
 ) -> None:
     """Render a policy headless (TinyRenderer) to a GIF/MP4: an LLC with its commands overlaid,
     or (--hlc) the whole system tracking a random Bézier EE trajectory, the target drawn in red."""
@@ -220,7 +235,8 @@ def render(
     if hlc is not None:
         path = render_hlc(hlc, store, robot, out_file, seconds, fps, seed or 0)
     else:
-        path = render_llc(llc, store, robot, out_file, seconds, fps, seed or 0, _command(vx, vy, wz, h, roll, pitch))
+        command = _command(vx, vy, wz, h, roll, pitch, arm)
+        path = render_llc(llc, store, robot, out_file, seconds, fps, seed or 0, command)
     out.print(f"wrote {path}", soft_wrap=True)
 
 
@@ -237,6 +253,7 @@ def play(
     h: H = None,
     roll: Roll = None,
     pitch: Pitch = None,
+    arm: Arm = None,
 ) -> None:
     """Run a policy live in a PyBullet window (Ctrl-C to quit)."""
     from pake.artifacts import ArtifactStore
@@ -247,7 +264,7 @@ def play(
     if seed is not None:
         check_seed(seed, f"--seed {seed}")
     store = ArtifactStore(o.artifacts_root(artifacts_dir))
-    play_llc(llc, store, robot, seed or 0, _command(vx, vy, wz, h, roll, pitch))
+    play_llc(llc, store, robot, seed or 0, _command(vx, vy, wz, h, roll, pitch, arm))
 
 
 @app.command("learning-curve")

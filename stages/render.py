@@ -14,7 +14,7 @@ from pake.artifacts.atomic import atomic_path
 from pake.config import from_dict
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
-from pake.mdp.commands import Commands, CommandSampler
+from pake.mdp.commands import N_TORSO, Commands, CommandSampler
 from pake.mdp.frames import rot_z
 from pake.output_paths import check_writable_file
 from pake.rl.frozen import FrozenPolicy
@@ -49,12 +49,27 @@ def _setup(llc_ref: str, store: ArtifactStore, robot: str, gui: bool, command: d
     env = LLCEnv(spec, cfg)
     env.set_curriculum(1.0)
     sampler = CommandSampler(spec, cfg.commands)
-    if command:
+    command = command or {}
+    if "vel" in command:
         cmd = Commands(vel=np.array(command["vel"]), base=np.array(command["base"]), arm=spec.nominal_arm.copy())
-        sampler.set_ee_target(cmd)
     else:
         cmd = sampler.sample(np.random.default_rng(seed), u=1.0)
+    if "arm" in command:
+        cmd.arm = _arm_targets(spec, command["arm"])
+    sampler.set_ee_target(cmd)
     return env, FrozenPolicy.load(art.path), cmd
+
+
+def _arm_targets(spec, arm: list[float]) -> np.ndarray:
+    """``--arm``'s joint targets, refused (one line) unless one per arm joint within its range."""
+    low, high = spec.ref_low[N_TORSO:], spec.ref_high[N_TORSO:]
+    q = np.asarray(arm, dtype=float)
+    if q.shape != low.shape or not np.all((low <= q) & (q <= high)):
+        bounds = ", ".join(f"[{a:.2f}, {b:.2f}]" for a, b in zip(low, high))
+        raise PakeError(
+            f"--arm {','.join(f'{v:g}' for v in arm)}: expected {len(low)} joint angles [rad] within {bounds}"
+        )
+    return q
 
 
 def render_llc(

@@ -13,12 +13,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-from helpers import REPO, Payload, default_sigint
+from helpers import REPO, Payload, default_sigint, error_line, run_main
 from rich.console import Console
 
 from pake.artifacts import ArtifactStore
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
+from pake.mdp.commands import CommandRanges, CommandSampler
 from pake.robot import load_spec
 from pake.sim.world import SimWorld, WorldConfig
 from stages import train_llc
@@ -318,6 +319,31 @@ def test_eval_llc_and_render_on_the_smoke_policy(smoke_llc, tmp_path):
     assert gif.is_file() and gif.stat().st_size > 1000
 
 
+def test_render_holds_the_arm_where_arm_says_and_refuses_a_posture_out_of_range(
+    smoke_llc, tmp_path, monkeypatch, capsys
+):
+    from stages.render import _setup
+
+    root, art = smoke_llc
+    store = ArtifactStore(root)
+    arm = list(SPEC.ref_high[3:] * 0.9)
+    env, _, cmd = _setup(art.id, store, str(SPEC.path), False, {"arm": arm}, 0)
+    np.testing.assert_allclose(cmd.arm, arm)
+    assert not np.allclose(
+        cmd.ee_pos, CommandSampler(SPEC, CommandRanges()).sample(np.random.default_rng(0), 1.0).ee_pos
+    )
+    env.close()
+    code, _, err = run_main(
+        monkeypatch, capsys, "render", "--llc", str(art.path), "--arm", "9,0,0,0,0,0", "--out", str(tmp_path / "v.gif")
+    )
+    assert code == 1
+    error_line(err, "--arm 9,0,0,0,0,0", "6 joint angles [rad] within")
+    code, _, err = run_main(
+        monkeypatch, capsys, "render", "--llc", str(art.path), "--arm", "up", "--out", str(tmp_path / "v.gif")
+    )
+    assert code == 1 and "--arm up: expected comma-separated" in err
+
+
 def test_velocity_drift_is_the_norm_of_the_mean_settled_velocity_error(smoke_llc):
     """The episode's drift, ‖mean(v_xy − v*_xy)‖ over the settled steps, recomputed by hand from
     the context of every step; it is at most the mean error ‖v_xy − v*_xy‖ (triangle inequality)."""
@@ -562,7 +588,6 @@ def test_eval_llc_can_sample_arm_targets_over_the_whole_arm_range(smoke_llc, tmp
 def test_eval_llc_with_moving_references_keeps_the_commands_and_moves_the_reference(smoke_llc, tmp_path):
     """--moving-prob 1: the same seeded commands as with held references, each episode with a
     moving reference of its own seed (none at 0); refused outside [0, 1]."""
-    from pake.mdp.commands import CommandRanges, CommandSampler
     from stages.eval_llc import episode_motion
 
     root, art = smoke_llc

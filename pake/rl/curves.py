@@ -18,7 +18,7 @@ PANELS = (
     ("err_pitch", "pitch error", "rad"),
     ("err_ee_pos", "EE position error", "m"),
     ("err_ee_ori", "EE orientation error", "rad"),
-    ("curriculum", "curriculum factor λ_c", ""),
+    ("curriculum", "curriculum: λ_c (Umi-on-Legs: σ level)", ""),  # what each env writes as "curriculum"
 )
 
 
