@@ -81,7 +81,14 @@ def bench_sim(
 
 @app.command("eval-llc")
 def eval_llc(
-    llc: Annotated[str, typer.Option("--llc", help="LLC artifact id or path.")],
+    llc: Annotated[
+        str,
+        typer.Option(
+            "--llc",
+            help="LLC artifact id or path, or a training's partial directory (artifacts/llc/.partial-<id>, "
+            "or a shipped llc-partial-<id>): its latest checkpoint, under the config it trains with.",
+        ),
+    ],
     episodes: Annotated[int, typer.Option(help="Seeded episodes (ignored with --commands).")] = 200,
     commands: Annotated[
         Optional[Path],

@@ -125,6 +125,7 @@ class StageRun:
             raise PakeError(f"{self.kind} {self.id}: its inputs are known by id only; it cannot be built")
         fresh = self.opts.force if fresh is None else fresh
         self.builder = self.store.begin(self.kind, self.id, fresh=fresh)
+        self.builder.describe(self.config_dict, {k: a.id for k, a in self.inputs.items()})
         # The log ships with the artifact: the partial directory relative to the artifact root.
         self.log(f"{self.kind} {self.id}: building in {self.builder.dir.relative_to(self.store.root)}")
         return self.builder

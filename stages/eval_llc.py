@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from pake.artifacts import ArtifactStore
+from pake.artifacts.store import PARTIAL_RUN, read_partial_run
 from pake.config import check_seed, from_dict
 from pake.errors import PakeError
 from pake.eval.metrics import summarize as stats
@@ -25,6 +26,7 @@ from pake.llc.env import ERROR_NAMES, LLCEnv, LLCEnvConfig
 from pake.mdp.commands import Commands, CommandSampler
 from pake.mdp.curriculum import range_growth
 from pake.output_paths import check_writable_dir
+from pake.rl.callbacks import CHECKPOINT_DIR, load_checkpoint_state
 from pake.rl.frozen import FrozenPolicy
 from pake.robot import load_spec
 from pake.workers import worker_pool
@@ -86,6 +88,22 @@ def _run_episodes(job: tuple) -> list[dict]:
                 start(j)
     env.close()
     return records
+
+
+def _policy(llc_ref: str, store: ArtifactStore, spec, console) -> tuple[str, Path, dict, int | None]:
+    """(id, policy directory, config, steps) of ``--llc``: a finished artifact (id or path, its
+    files hash-checked; steps None), or a training's partial directory, whose latest checkpoint
+    is evaluated under the config it trains with (:data:`~pake.artifacts.store.PARTIAL_RUN`)."""
+    if (Path(llc_ref) / PARTIAL_RUN).is_file():
+        run = read_partial_run(Path(llc_ref), "llc", "--llc")
+        state = load_checkpoint_state(run.path)
+        if state is None:
+            raise PakeError(f"--llc {llc_ref}: a partial llc run with no checkpoint yet")
+        console.print(f"llc {run.id}: the partial run's checkpoint at {int(state['num_timesteps']):,} env steps")
+        return run.id, run.path / CHECKPOINT_DIR, run.config, int(state["num_timesteps"])
+    llc = store.load(llc_ref, "llc")
+    note_other_robot(console, llc, spec, "llc")
+    return llc.id, llc.path, llc.config, None
 
 
 def episode_motion(sampler: CommandSampler, seed: int, u: float, cmd: Commands, steps: int, dt: float):
@@ -165,13 +183,11 @@ def evaluate_llc(llc_ref: str, store: ArtifactStore, robot: str, cfg: LLCEvalCon
     commands_file, out_dir = cfg.commands_file, cfg.out_dir
     arm_uniform_prob, arm_avoid_body = cfg.arm_uniform_prob, cfg.arm_avoid_body
     spec = load_spec(robot)
-    llc = store.load(llc_ref, "llc")  # id or path, its files hash-checked
-    note_other_robot(console, llc, spec, "llc")
-    llc_id, llc_dir = llc.id, llc.path
+    llc_id, llc_dir, config, steps = _policy(llc_ref, store, spec, console)
     if out_dir is None:
-        out_dir = store.report_dir(f"eval-llc-{llc_id}")
+        out_dir = store.report_dir(f"eval-llc-{llc_id}" + ("" if steps is None else f"-at-{steps}"))
         check_writable_dir(out_dir, "--artifacts-dir")
-    env_cfg = from_dict(LLCEnvConfig, llc.config["env"], source=f"llc {llc_dir} config:")
+    env_cfg = from_dict(LLCEnvConfig, config["env"], source=f"llc {llc_ref} config:")
     if not env_cfg.curriculum.initial <= curriculum <= 1.0:
         raise PakeError(f"--curriculum {curriculum}: expected λ_c in [{env_cfg.curriculum.initial}, 1]")
     # Full command ranges, uniformly (no standing share): the evaluation distribution.
@@ -205,6 +221,7 @@ def evaluate_llc(llc_ref: str, store: ArtifactStore, robot: str, cfg: LLCEvalCon
     trace = next(r.pop("trace") for r in records if "trace" in r)
     summary = {
         "llc": llc_id,
+        "partial_run_steps": steps,  # None: a finished artifact; else the checkpoint's env steps
         "episodes": episodes,
         "seed": seed,
         "commands": str(commands_file) if commands_file else _ranges_label(curriculum),

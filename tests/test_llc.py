@@ -289,6 +289,28 @@ def test_a_plain_rerun_continues_the_step_counter_and_curriculum(tmp_path, monke
     assert "resuming from step 128" in (art.path / "log.txt").read_text()
 
 
+def test_eval_llc_evaluates_a_partial_runs_checkpoint_under_its_config(tmp_path, monkeypatch):
+    """A running (here: interrupted) training's partial directory describes itself in run.json;
+    eval-llc runs its latest checkpoint under that config, and the commit drops run.json."""
+    from stages.eval_llc import LLCEvalConfig, evaluate_llc
+
+    partial = interrupted_run(tmp_path, monkeypatch)
+    run = json.loads((partial / "run.json").read_text())
+    assert run["kind"] == "llc" and partial.name.endswith(run["id"]) and run["config"]["env"]["episode_s"] == 0.5
+    store, quiet = ArtifactStore(tmp_path), Console(file=io.StringIO())
+    cfg = LLCEvalConfig(episodes=2, workers=1, out_dir=tmp_path / "e")
+    res = evaluate_llc(str(partial), store, str(SPEC.path), cfg, quiet)
+    assert res["llc"] == run["id"] and res["partial_run_steps"] == 128 and res["episode_s"] == 0.5
+    (partial / "run.json").write_text(json.dumps({**run, "kind": "hlc"}))
+    with pytest.raises(PakeError, match=r"--llc .*: a partial hlc run, expected llc"):
+        evaluate_llc(str(partial), store, str(SPEC.path), cfg, quiet)
+    (partial / "run.json").write_text("{not json")
+    with pytest.raises(PakeError, match=r"--llc .*: not a readable partial run"):
+        evaluate_llc(str(partial), store, str(SPEC.path), cfg, quiet)
+    art = train_llc.run(opts(tmp_path, *THREE))  # the rerun describes the run again, then commits
+    assert not (art.path / "run.json").exists() and "run.json" not in art.manifest["files"]
+
+
 def eval_llc(art, store: ArtifactStore, console, **settings) -> dict:
     """``pake eval-llc`` of ``art`` on one worker, with these LLCEvalConfig settings."""
     from stages.eval_llc import LLCEvalConfig, evaluate_llc

@@ -41,6 +41,10 @@ __all__ = ["MANIFEST", "SCHEMA_VERSION", "Artifact", "ArtifactBuilder", "Artifac
            "canonical_json", "read_manifest", "short_hash"]  # fmt: skip
 
 PARTIAL_PREFIX = ".partial-"
+# What a partial directory is building: kind, id, resolved config and input ids, written when the
+# build begins so that a running training's checkpoint can be evaluated under its own config
+# (``pake eval-llc --llc <partial dir>``). The manifest supersedes it at the commit.
+PARTIAL_RUN = "run.json"
 # The optional part of an artifact: a policy's training state (critic, optimiser moments;
 # pake/rl/policy_io.py). Inference never reads it, so an artifact shipped without it is whole; only
 # continuing its training needs it.
@@ -388,11 +392,39 @@ class ArtifactStore:
         return ArtifactBuilder(self, kind, art_id, tmp)
 
 
+@dataclass(frozen=True)
+class PartialRun:
+    """A build in progress (its partial directory and :data:`PARTIAL_RUN`): what it builds."""
+
+    path: Path
+    kind: str
+    id: str
+    config: dict
+
+
+def read_partial_run(path: Path, kind: str, flag: str) -> PartialRun:
+    """The partial directory ``path``'s description (JSON only: reading it runs nothing), refused
+    in one line naming ``flag`` unless it describes a build of ``kind``."""
+    try:
+        run = json.loads((Path(path) / PARTIAL_RUN).read_text())
+        found, art_id, config = run["kind"], run["id"], run["config"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise PakeError(f"{flag} {path}: not a readable partial run ({PARTIAL_RUN}: {exc})") from None
+    if found != kind or not isinstance(config, dict):
+        raise PakeError(f"{flag} {path}: a partial {found} run, expected {kind}")
+    return PartialRun(Path(path), kind, str(art_id), config)
+
+
 class ArtifactBuilder:
     """Files of an artifact under construction; :meth:`commit` makes it a complete artifact."""
 
     def __init__(self, store: ArtifactStore, kind: str, art_id: str, tmp: Path):
         self.store, self.kind, self.id, self.dir = store, kind, art_id, tmp
+
+    def describe(self, config: dict, input_ids: dict[str, str]) -> None:
+        """Write :data:`PARTIAL_RUN`: what this partial directory builds, before any of it is built."""
+        run = {"kind": self.kind, "id": self.id, "config": config, "inputs": input_ids}
+        write_atomic(self.dir / PARTIAL_RUN, json.dumps(run, indent=2, default=str) + "\n")
 
     def commit(
         self,
@@ -406,6 +438,7 @@ class ArtifactBuilder:
         """Hash every file (reusing ``known_hashes``), write the manifest with its own hash, swap
         into place (:func:`~pake.artifacts.atomic.swap_dir`). Refused if the manifest would not
         reproduce the id (a stage bug)."""
+        (self.dir / PARTIAL_RUN).unlink(missing_ok=True)  # the manifest says it all now
         rels = _list_files(self.dir)
         known = {r: h for r, h in (known_hashes or {}).items() if r in rels}
         hashes = {**hash_files(self.dir, [r for r in rels if r not in known]), **known}
