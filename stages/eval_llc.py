@@ -50,17 +50,15 @@ def _run_episodes(job: tuple) -> list[dict]:
 
     torch.set_num_threads(1)
     policy = FrozenPolicy.load(llc_dir)
-    spec = load_spec(robot)
-    env = LLCEnv(spec, env_cfg, num_envs=min(LOCKSTEP, len(items)))
+    env = LLCEnv(load_spec(robot), env_cfg, num_envs=min(LOCKSTEP, len(items)))
     env.set_curriculum(1.0)
-    sampler = CommandSampler(spec, env_cfg.commands)
     dt = env_cfg.world.control_dt
     queue, active, records = list(items), {}, []
     obs = {k: np.zeros((env.num_envs, *space.shape), np.float32) for k, space in env.observation_space.items()}
 
     def start(j: int) -> None:
         index, seed, cmd = item = queue.pop(0)
-        motion = episode_motion(sampler, seed, u, cmd, env.max_steps, dt)
+        motion = episode_motion(env.sampler, seed, u, cmd, env.max_steps, dt)
         first, _ = env.reset_env(j, seed=seed, options={"commands": cmd, "motion": motion})
         for k in obs:
             obs[k][j] = first[k]

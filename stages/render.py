@@ -14,7 +14,7 @@ from pake.artifacts.atomic import atomic_path
 from pake.config import from_dict
 from pake.errors import PakeError
 from pake.llc.env import LLCEnv, LLCEnvConfig
-from pake.mdp.commands import N_TORSO, Commands, CommandSampler
+from pake.mdp.commands import N_TORSO, Commands, CommandSampler, arm_outside_limits
 from pake.mdp.frames import rot_z
 from pake.output_paths import check_writable_file
 from pake.rl.frozen import FrozenPolicy
@@ -64,7 +64,7 @@ def _arm_targets(spec, arm: list[float]) -> np.ndarray:
     """``--arm``'s joint targets, refused (one line) unless one per arm joint within its range."""
     low, high = spec.ref_low[N_TORSO:], spec.ref_high[N_TORSO:]
     q = np.asarray(arm, dtype=float)
-    if q.shape != low.shape or not np.all((low <= q) & (q <= high)):
+    if q.shape != low.shape or arm_outside_limits(spec, q):
         bounds = ", ".join(f"[{a:.2f}, {b:.2f}]" for a, b in zip(low, high))
         raise PakeError(
             f"--arm {','.join(f'{v:g}' for v in arm)}: expected {len(low)} joint angles [rad] within {bounds}"

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from pake.errors import PakeError
-from pake.mdp.commands import CommandRanges, Commands, CommandSampler
+from pake.mdp.commands import CommandRanges, Commands, CommandSampler, arm_outside_limits
 
 REQUIRED = ("vx", "vy", "wz", "h", "roll", "pitch")
 
@@ -61,9 +61,7 @@ def load_commands(path: Path, sampler: CommandSampler) -> list[Commands]:
             lo, hi = _full_range(sampler.ranges, c)
             if not lo - 1e-9 <= v[c] <= hi + 1e-9:
                 raise PakeError(f"--commands {path}: row {i} {c}={v[c]} is outside [{lo}, {hi}]")
-        arm_lo, arm_hi = spec.ref_low[3:], spec.ref_high[3:]
-        bad = [n for n, a, low, high in zip(arm_names, arm, arm_lo, arm_hi) if not low - 1e-9 <= a <= high + 1e-9]
-        if bad:
+        if bad := arm_outside_limits(spec, arm):
             raise PakeError(f"--commands {path}: row {i} arm joint(s) {bad} outside their URDF limits")
         vel = np.array([v["vx"], v["vy"], v["wz"]])
         cmd = Commands(

@@ -114,6 +114,12 @@ class Commands:
         )  # fmt: skip
 
 
+def arm_outside_limits(spec: RobotSpec, arm) -> list[str]:
+    """The arm joints (the spec's names) whose targets lie outside their URDF limits."""
+    low, high = spec.ref_low[N_TORSO:], spec.ref_high[N_TORSO:]
+    return [n for n, a, lo, hi in zip(spec.ref_arm_joints, arm, low, high) if not lo - 1e-9 <= a <= hi + 1e-9]
+
+
 def lerp_range(r: tuple[Range, Range], u: float) -> Range:
     (a0, b0), (a1, b1) = r
     return a0 + (a1 - a0) * u, b0 + (b1 - b0) * u
