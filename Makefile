@@ -4,6 +4,7 @@
 #
 #   make all                  # whole pipeline at PROFILE=local (creates .venv on first use)
 #   make all PROFILE=smoke    # minutes; what CI runs
+#   make all EPISODES=500     # the report at 500 episodes per method (≈ 12 min more on 2 cores)
 #   make reproduce            # every stage retrained from scratch (artifacts/reproduce), nothing shipped used
 #   make test                 # unit and integration tests (slow ones excluded)
 #   make lint                 # ruff (style, imports, complexity ≤ 15), formatting, mypy on pake/
@@ -12,6 +13,8 @@ PROFILE ?= local
 ARTIFACTS ?= artifacts
 PYTHON ?= python3
 WORKERS ?= 2
+# Episodes per method in the report; empty: the profile's (200 at local, docs/evaluate.md).
+EPISODES ?=
 
 VENV := .venv
 BIN := $(VENV)/bin
@@ -90,9 +93,10 @@ $(STAMPS)/umi: $(BIN)/.installed $(ROBOT) $(CORE)
 # Table I with paired differences, Table II, violins, Fig. 5 and report.md (kind "report"), every
 # method on the same episodes; VBC runs the pretrained LLC's legs with a DLS arm.
 METHOD = --method
-report: $(STAMPS)/report
-$(STAMPS)/report: $(STAMPS)/hlc $(STAMPS)/hlc-small $(STAMPS)/ablation $(STAMPS)/umi $(CORE)
-	$(PAKE) evaluate $(STAGE) --stamp "$@" \
+# Its stamp names EPISODES, so that `make all EPISODES=500` after `make all` runs its own report.
+report: $(STAMPS)/report$(EPISODES:%=-%)
+$(STAMPS)/report$(EPISODES:%=-%): $(STAMPS)/hlc $(STAMPS)/hlc-small $(STAMPS)/ablation $(STAMPS)/umi $(CORE)
+	$(PAKE) evaluate $(STAGE) --stamp "$@" $(if $(EPISODES),--set episodes=$(EPISODES)) \
 		$(METHOD) "PAKE=$$(cat "$(STAMP_DIR)/hlc")" $(METHOD) "HLC-small=$$(cat "$(STAMP_DIR)/hlc-small")" \
 		$(METHOD) "(-)HLC=$$(cat "$(STAMP_DIR)/ablation")" \
 		$(METHOD) "VBC=$$(cat "$(STAMP_DIR)/llc")" $(METHOD) "Umi-on-Legs=$$(cat "$(STAMP_DIR)/umi")"

@@ -57,7 +57,9 @@ TARGETS = ("fixed", "bezier")  # Table I's fixed EE targets (Sec. IV-B), or trai
 class EvaluateConfig:
     robot: str = DEFAULT_SPEC
     seed: int = 0
-    episodes: int = 500  # paper: 4000 (Sec. IV-B)
+    # 200 keeps make all's report within minutes on 2 cores (docs/benchmarks.md); the intervals of
+    # docs/evaluate.md use 500 (--set episodes=500, make all EPISODES=500). Paper: 4000 (Sec. IV-B).
+    episodes: int = 200
     episode_s: float = 6.0
     settle_s: float = 2.0  # Sec. IV-C
     workers: int = 2

@@ -40,6 +40,7 @@ def test_the_shipped_report_reproduces_from_the_shipped_artifacts(tmp_path):
         profile=shipped["id"].split("-")[0],
         artifacts_dir=tmp_path,  # empty: every input comes from artifacts/pretrained by its id
         seed=cfg["seed"],
+        overrides=[f"episodes={cfg['episodes']}"],  # what the shipped report ran, whatever the default
         console=Console(file=io.StringIO()),
     )
     art = evaluate.run(opts, method_flags=flags)
