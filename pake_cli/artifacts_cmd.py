@@ -131,7 +131,8 @@ def artifacts_ship(
     artifacts_dir: o.ArtifactsDir = None,
 ) -> None:
     """Copy a finished artifact for shipping: its manifest and files, checked in full before and
-    after; the policies' training state, an optional part, is left out unless --with-training.
+    after; its TensorBoard logs (tb/) are left out, and so is the policies' training state unless
+    --with-training (both optional parts: the copy verifies whole without them).
     Stages then install it by its id (docs/artifacts.md#shipped-artifacts)."""
     from pake.artifacts import ArtifactStore
     from pake.artifacts.store import Artifact, read_manifest, ship

@@ -617,20 +617,23 @@ def test_every_loader_finds_a_shipped_artifact_by_its_id(tmp_path):
 
 
 def test_an_artifact_ships_without_its_training_state_and_stays_whole(tmp_path):
-    """``pake artifacts ship``: the copy leaves the policies' training state (the optional part)
-    out, verifies in full and loads by its id; a missing required file, or a present but damaged
+    """``pake artifacts ship``: the copy leaves the TensorBoard logs and the policies' training
+    state (the optional parts) out, verifies in full and loads by its id; a missing required file, or a present but damaged
     training state, is still refused."""
     from pake.artifacts.store import ship
 
-    files = {"llc/policy.safetensors": b"actor" * 10, "llc/training.safetensors": b"critic" * 100, "log.txt": b"x"}
+    files = {"llc/policy.safetensors": b"actor" * 10, "llc/training.safetensors": b"critic" * 100, "log.txt": b"x",
+             "tb/hlc_0/events.out.tfevents.1": b"scalars"}  # fmt: skip
     art = fake(tmp_path / "store", "hlc", files=files)
     slim = ship(art, tmp_path / "pretrained" / "hlc-local")
     assert (
         not (slim.path / "llc" / "training.safetensors").exists() and (slim.path / "llc/policy.safetensors").is_file()
     )
+    assert not (slim.path / "tb").exists()  # TensorBoard logs never ship
     assert slim.verify() == [] and slim.content_hash == art.content_hash and slim.id == art.id
     full = ship(art, tmp_path / "pretrained" / "hlc-full", with_training=True)
     assert (full.path / "llc" / "training.safetensors").read_bytes() == files["llc/training.safetensors"]
+    assert not (full.path / "tb").exists() and full.verify() == []
     with pytest.raises(PakeError, match="already exists"):
         ship(art, slim.path)
     (full.path / "llc" / "training.safetensors").write_bytes(b"critiC" * 100)  # present: still checked

@@ -45,10 +45,12 @@ PARTIAL_PREFIX = ".partial-"
 # build begins so that a running training's checkpoint can be evaluated under its own config
 # (``pake eval-llc --llc <partial dir>``). The manifest supersedes it at the commit.
 PARTIAL_RUN = "run.json"
-# The optional part of an artifact: a policy's training state (critic, optimiser moments;
-# pake/rl/policy_io.py). Inference never reads it, so an artifact shipped without it is whole; only
-# continuing its training needs it.
+# The optional parts of an artifact, which nothing reads to use it, so an artifact shipped without
+# them is whole: a policy's training state (critic, optimiser moments; pake/rl/policy_io.py), which
+# only continuing its training needs, and the TensorBoard event files, the learning curve's scalars
+# again for `tensorboard --logdir` (learning_curve.csv holds them), never shipped.
 TRAINING_STATE = "training.safetensors"
+TENSORBOARD_DIR = "tb"
 SHIPPED_DIR = "pretrained"  # shipped artifacts: <store>/pretrained and the repository's artifacts/pretrained
 REPO_SHIPPED = Path(__file__).resolve().parents[2] / "artifacts" / SHIPPED_DIR
 CONTENT_HASH_LEN = 16  # hex digits of an artifact's content hash (what dependants record)
@@ -169,14 +171,18 @@ class Artifact:
 
 
 def is_optional(rel: str) -> bool:
-    """Whether the artifact file ``rel`` may be left out (a policy's training state)."""
-    return Path(rel).name == TRAINING_STATE
+    """Whether the artifact file ``rel`` may be left out (training state, TensorBoard logs)."""
+    return Path(rel).name == TRAINING_STATE or _is_tensorboard(rel)
+
+
+def _is_tensorboard(rel: str) -> bool:
+    return Path(rel).parts[0] == TENSORBOARD_DIR
 
 
 def ship(art: Artifact, dest: Path, with_training: bool = False) -> Artifact:
     """A copy of ``art`` in the new directory ``dest`` (``pake artifacts ship``), checked in full
-    before and after, without its optional part unless ``with_training``. Built beside ``dest``
-    and renamed into place, so ``dest`` is whole or absent."""
+    before and after, without its TensorBoard logs and, unless ``with_training``, without its
+    training state. Built beside ``dest`` and renamed into place, so ``dest`` is whole or absent."""
     if dest.exists():
         raise PakeError(f"--to {dest}: already exists; ship into a new directory")
     if problems := art.verify(deep=True):
@@ -185,7 +191,7 @@ def ship(art: Artifact, dest: Path, with_training: bool = False) -> Artifact:
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         for rel in [*art.manifest["files"], MANIFEST]:
-            if (is_optional(rel) and not with_training) or not (art.path / rel).is_file():
+            if _is_tensorboard(rel) or (is_optional(rel) and not with_training) or not (art.path / rel).is_file():
                 continue  # left out here, or already by an earlier ship
             (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(art.path / rel, tmp / rel)
