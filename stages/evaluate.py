@@ -3,7 +3,7 @@
 M episodes, each with a fixed EE target (FK of a uniform random partial reference; or, with
 ``--set targets=bezier``, a moving target on a random rational Bézier curve as in HLC training)
 and a fixed velocity command (uniform over the maximum ranges); the same targets and commands for
-every method under one seed. The methods (``--method NAME=ARTIFACT``, registry in pake/eval/methods.py)
+every method under one seed (the episodes and their runner: pake/eval/episodes.py). The methods (``--method NAME=ARTIFACT``, registry in pake/eval/methods.py)
 are compared on these identical episodes: the first is the reference of the paired differences.
 Errors per docs/design.md (episode means after the settling time; every episode counts, see
 docs/evaluate.md). The report built from the per-episode records (Table I with fall and success
@@ -16,22 +16,16 @@ import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
-import torch
-
 from pake import ranges
 from pake.artifacts import Artifact, ArtifactStore
 from pake.config import added_field, from_dict, to_dict
 from pake.errors import PakeError
+from pake.eval.episodes import EPISODE_S, SETTLE_S, TARGETS, episode_specs, run_episodes
 from pake.eval.methods import METHODS, MethodInputs
-from pake.eval.metrics import succeeded
-from pake.eval.report import METRICS, build_table, write_outputs
-from pake.hlc.bezier import RationalBezier, sample_trajectory, uniform_references
-from pake.hlc.env import HLCEnvConfig, sample_velocity
-from pake.kinematics import PartialChain
+from pake.eval.report import build_table, write_outputs
+from pake.hlc.env import HLCEnvConfig
 from pake.llc.env import LLCEnvConfig
 from pake.robot import DEFAULT_SPEC, RobotSpec, load_spec
-from pake.workers import worker_pool
 from stages.common import StageOptions, StageRun, resolve_config, summary_table
 
 KIND = "report"
@@ -50,7 +44,6 @@ EPISODE_SETTINGS = (
     "llc.commands.wz",
     "llc.commands.standing_speed",
 )
-TARGETS = ("fixed", "bezier")  # Table I's fixed EE targets (Sec. IV-B), or training's moving ones (Sec. III-D)
 
 
 @dataclass
@@ -60,8 +53,8 @@ class EvaluateConfig:
     # 200 keeps make all's report within minutes on 2 cores (docs/benchmarks.md); the intervals of
     # docs/evaluate.md use 500 (--set episodes=500, make all EPISODES=500). Paper: 4000 (Sec. IV-B).
     episodes: int = 200
-    episode_s: float = 6.0
-    settle_s: float = 2.0  # Sec. IV-C
+    episode_s: float = EPISODE_S
+    settle_s: float = SETTLE_S
     workers: int = 2
     lockstep: int = 16  # episodes a worker steps together (batched KNF decodes and inference)
     # One of TARGETS; "bezier" has no Table II or Fig. 5 (no one target per episode).
@@ -249,84 +242,6 @@ def _resolve_methods(opts: StageOptions, cfg: EvaluateConfig, hlc_ref: str | Non
     return pairs, [f"--method {n}={r}" for n, r in pairs]
 
 
-# ---- episodes -------------------------------------------------------------------------------------
-def episode_specs(cfg: EvaluateConfig, spec, env: HLCEnvConfig) -> list[dict]:
-    """The targets and commands of every episode: a pure function of the seed (shared by methods)."""
-    rng = np.random.default_rng(cfg.seed)
-    chain = PartialChain.from_spec(spec)
-    refs = uniform_references(spec, rng, cfg.episodes)
-    with torch.no_grad():
-        poses = chain.pose(torch.as_tensor(refs)).numpy()
-    out = []
-    for i in range(cfg.episodes):
-        p, q = poses[i, :3], poses[i, 3:]
-        traj, target = RationalBezier(np.tile(p, (4, 1)), np.ones(4), q, q, cfg.episode_s), poses[i]
-        if cfg.targets == "bezier":  # its own stream: the velocity commands stay those of fixed targets
-            curve_rng = np.random.default_rng((cfg.seed, i))
-            traj = sample_trajectory(chain, spec, curve_rng, cfg.episode_s, env.bezier_weights)
-            target = traj.pose(cfg.settle_s)  # where the moving target is when scoring starts
-        out.append(
-            {
-                "index": i,
-                "seed": cfg.seed * 1_000_003 + i,
-                "target": target,
-                "velocity": sample_velocity(rng, env.llc),
-                "trajectory": traj,
-            }
-        )
-    return out
-
-
-def _record(name: str, ep: dict, summary: dict) -> dict:
-    """One episode of one method. Its errors are those after settling; an episode that ended
-    (fell) before the settling time did is scored by its errors over all its steps instead."""
-    settled_errs, whole = summary["errors"], summary.get("errors_all", {})
-    # Settled: the EE errors after settling exist (a method without a velocity command, Umi-on-Legs,
-    # has NaN velocity errors throughout).
-    settled = all(np.isfinite(settled_errs[k]) for k in ("ee_pos", "ee_ori"))
-    errs = {k: float(settled_errs[k] if settled else whole.get(k, np.nan)) for k in METRICS}
-    return {
-        "method": name,
-        "episode": ep["index"],
-        **errs,
-        "fell": summary["fell"],
-        "settled": settled,
-        "success": bool(succeeded(np.array([summary["fell"]]), errs["ee_pos"], errs["ee_ori"])[0]),
-        "arm_contact": summary["arm_contact"],
-        "x": ep["target"][0],
-        "y": ep["target"][1],
-        "z": ep["target"][2],
-    }
-
-
-def _run(job) -> list[dict]:
-    """One worker's episodes of one method, ``lockstep`` at a time in one batched system env (its
-    KNF decodes, policy inference and LLC terms run once per step for all of them). Each episode
-    is seeded on its own, so the grouping changes no targets or commands; once the queue is
-    empty, slots without an episode step on idle (their results unused)."""
-    name, inputs, items, lockstep = job
-    torch.set_num_threads(1)
-    env = METHODS[name].build(inputs, num_envs=max(1, min(lockstep, len(items))))
-    queue, active, records = list(items), {}, []
-
-    def start(j: int) -> None:
-        ep = queue.pop(0)
-        env.reset_env(j, seed=ep["seed"], options={"trajectory": ep["trajectory"], "velocity": ep["velocity"]})
-        active[j] = ep
-
-    for j in range(env.num_envs):
-        start(j)
-    while active:
-        _, _, terminated, truncated, infos = env.step_batch(None)
-        for j in np.flatnonzero(terminated | truncated):
-            if j in active:
-                records.append(_record(name, active.pop(j), infos[j]["hlc_episode"]))
-                if queue:
-                    start(j)
-    env.close()
-    return records
-
-
 # ---- the stage ------------------------------------------------------------------------------------
 def run(
     opts: StageOptions,
@@ -354,14 +269,7 @@ def run(
     for e in entries:
         stage.log(f"{e.name} ({e.art.kind} {e.art.id}): {cfg.episodes} episodes of {cfg.episode_s:g} s")
         inp = MethodInputs(spec, e.env, e.art.path, str(e.knf.path) if e.knf else None, str(store.root))
-        shares = [episodes[w :: cfg.workers] for w in range(cfg.workers)]
-        jobs = [(e.name, inp, share, cfg.lockstep) for share in shares if share]
-        if len(jobs) == 1:
-            done_records = _run(jobs[0])
-        else:
-            with worker_pool(len(jobs)) as pool:  # Ctrl-C: one line from the parent, the workers end with it
-                done_records = [r for group in pool.map(_run, jobs) for r in group]
-        records += sorted(done_records, key=lambda r: r["episode"])
+        records += run_episodes(e.name, inp, episodes, cfg.workers, cfg.lockstep)
     table = build_table(records, cfg.methods, spec, cfg.seed)
     write_outputs(root, records, table, cfg, spec, opts.profile, PROFILES["paper"]["episodes"])
     art = stage.commit({"table": table})

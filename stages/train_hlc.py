@@ -25,7 +25,9 @@ mean action is 0 in every state, i.e. z = 0 (PyTorch's default init gave a state
 latent of rms ≈ 0.11, which made the untrained HLC worse than z = 0), and its initial std is
 small (``hlc_ppo.log_std_init``) with no entropy bonus to grow it: an exploration of std 0.61 in
 action space (latent std ≈ 0.37) shook the arm enough to raise the LLC's falls from 38 % to
-50–56 %. Rerunning the same command continues after the last finished half-phase (with or
+50–56 %. With ``validation_episodes`` the artifact keeps the best of z = 0 and the HLC after each
+HLC half-phase on held-out episodes (pake/hlc/selection.py), so it never ends worse than where it
+started. Rerunning the same command continues after the last finished half-phase (with or
 without ``--resume``; only ``--force`` starts over).
 """
 
@@ -45,11 +47,12 @@ from pake.artifacts.atomic import recover_dir, remove_dir, swap_dir, write_atomi
 from pake.artifacts.store import is_optional
 from pake.config import added_field, from_dict, to_dict
 from pake.errors import PakeError
+from pake.hlc import selection
 from pake.hlc.env import HLCEnvConfig, SystemEnv
 from pake.llc.env import LLCEnvConfig
 from pake.rl.callbacks import CHECKPOINT_DIR, curve_rows, load_checkpoint_state, truncate_curve
 from pake.rl.frozen import FrozenPolicy
-from pake.rl.policy_io import POLICY_FILES, POLICY_JSON, TRAINING_TENSORS, save_policy
+from pake.rl.policy_io import POLICY_FILES, POLICY_JSON, TRAINING_TENSORS, save_policy, zero_action_mean
 from pake.rl.ppo_config import PPOConfig
 from pake.rl.training import PPORunner, RunOutput, build_model, make_vec_env, resume_model
 from pake.robot import DEFAULT_SPEC, load_spec
@@ -60,6 +63,7 @@ KIND = "hlc"
 # HLC-large is the paper's network (same as the LLC, Sec. III-D.1); HLC-small a quarter of it.
 SIZES = {"large": ((256, 128), (512, 256, 128)), "small": ((128, 64), (256, 128, 64))}
 STATE_FILE = "phase_state.json"
+SELECTED_DIR = "selected"  # the best candidate so far (its hlc/ and llc/), while validating
 HLC_LOG_STD_INIT = -2.0
 
 
@@ -75,6 +79,10 @@ class HLCTrainConfig:
     order: tuple[str, str] = ("llc", "hlc")  # which controller trains first in each phase
     # (−)HLC: stage 3 with no HLC, the LLC fine-tuned at z = 0 for the same budget (Sec. IV-B).
     ablation: bool = added_field(False)
+    # Validation episodes per candidate HLC (z = 0 and each HLC half-phase's; pake/hlc/selection.py):
+    # the artifact keeps the best. 0 keeps the last HLC, PPO's result.
+    validation_episodes: int = added_field(0)
+    validation_seed: int = added_field(7)  # neither Table I's seed (0) nor eval-llc's (1)
     # Initial std e^-2 = 0.14 in action space, latent std ≈ 0.09: small next to the KNF's latent
     # scale 0.7, so the untrained HLC behaves like z = 0 (see the module docstring).
     hlc_ppo: PPOConfig = field(default_factory=lambda: PPOConfig(log_std_init=HLC_LOG_STD_INIT, ent_coef=0.0))
@@ -89,6 +97,10 @@ class HLCTrainConfig:
             raise PakeError(f"phases={self.phases}: expected at least 1")
         if self.hlc_steps < 1 or self.llc_steps < 0:
             raise PakeError(f"hlc_steps={self.hlc_steps}, llc_steps={self.llc_steps}: expected ≥ 1 and ≥ 0")
+        if self.validation_episodes < 0:
+            raise PakeError(f"validation_episodes={self.validation_episodes}: expected ≥ 0 (0: keep the last HLC)")
+        if self.ablation and self.validation_episodes:
+            raise PakeError("validation_episodes with ablation=true: the (−)HLC run has no HLC to select")
         if self.ablation and self.llc_steps == 0:
             raise PakeError(
                 "llc_steps=0 with ablation=true: the (−)HLC run fine-tunes only the LLC, it would train nothing"
@@ -280,6 +292,51 @@ def _half_phase(cfg: HLCTrainConfig, stage: StageRun, root: Path, state: dict, p
     return cb.summary()
 
 
+def _validate(cfg: HLCTrainConfig, stage: StageRun, root: Path, state: dict, spec, knf_path: str, store_root: str,
+              key: str) -> None:  # fmt: skip
+    """Score candidate ``key`` (START: z = 0 on the current LLC; else the HLC and LLC as that
+    half-phase left them) once on the validation episodes, and snapshot it while it is the best."""
+    sel = state.setdefault("selection", {"scores": {}, "kept": None})
+    if not cfg.validation_episodes or key in sel["scores"]:
+        return
+    episodes = selection.ValidationEpisodes(cfg.validation_seed, cfg.validation_episodes)
+    workers = max(1, cfg.hlc_ppo.n_workers)
+    at_zero = key == selection.START
+    stage.log(f"validating {'z = 0' if at_zero else f'the HLC after {key}'} on {episodes.episodes} episodes")
+    got = selection.validate(episodes, spec, cfg.env, root, knf_path, store_root, at_zero, workers)
+    kept = sel["kept"]
+    if kept is None or selection.better(got, sel["scores"][kept]):
+        tmp = root / f"{SELECTED_DIR}.tmp"
+        remove_dir(tmp)
+        for part in ("llc",) if at_zero else ("llc", "hlc"):
+            shutil.copytree(root / part, tmp / part)
+        swap_dir(tmp, root / SELECTED_DIR)
+        sel["kept"] = key
+    sel["scores"][key] = got
+    stage.log(
+        f"{key}: success {got['success_rate']:.1%}, falls {got['fall_rate']:.1%}, "
+        f"position {got['ee_pos']:.4f} m, orientation {got['ee_ori']:.4f} rad; kept: {sel['kept']}"
+    )
+    write_atomic(root / STATE_FILE, json.dumps(state))
+
+
+def _keep_selected(stage: StageRun, root: Path, state: dict) -> None:
+    """Put the best validated candidate in ``hlc/`` and ``llc/``: its LLC, and its HLC or, for
+    z = 0, the last HLC with its action layer at zero (deterministic action 0 in every state).
+    Copies, so a rerun after a crash here does the same again."""
+    kept, selected = state["selection"]["kept"], root / SELECTED_DIR
+    stage.log(f"keeping {kept} (validation: {state['selection']['scores'][kept]})")
+    for part in ("llc", "hlc"):
+        if (selected / part).is_dir():
+            tmp = root / f"{part}.tmp"
+            remove_dir(tmp)
+            shutil.copytree(selected / part, tmp)
+            swap_dir(tmp, root / part)
+    if kept == selection.START:
+        zero_action_mean(root / "hlc")
+    remove_dir(selected)
+
+
 def run(
     opts: StageOptions, knf_ref: str, llc_ref: str, resume: bool = False, ablation_ref: str | None = None
 ) -> Artifact:
@@ -322,11 +379,19 @@ def run(
     torch.set_num_threads(cfg.hlc_ppo.torch_threads)
     env_fn = functools.partial(make_system_env, cfg.robot, cfg.env, str(knf_art.path), str(store.root))
     summaries: dict[str, dict] = {}
+    validate = functools.partial(_validate, cfg, stage, root, state, spec, str(knf_art.path), str(store.root))
     with stage.progress() as progress:
         for phase in range(cfg.phases):
             for part in cfg.parts(after_ablation="ablation" in inputs):
-                if f"{phase}:{part}" not in state["done"]:
+                key = f"{phase}:{part}"
+                if part == "hlc":
+                    validate(selection.START)  # z = 0 on the LLC the first HLC half-phase starts on
+                if key not in state["done"]:
                     summaries[part] = _half_phase(cfg, stage, root, state, phase, part, env_fn, progress)
+                if part == "hlc":
+                    validate(key)
+    if cfg.validation_episodes:
+        _keep_selected(stage, root, state)
     metrics = {
         # HLC steps are ``decimation`` LLC steps each; counted here in LLC (simulation) steps.
         "env_steps": simulation_steps(cfg),
@@ -334,6 +399,7 @@ def run(
         "size": "none (ablation)" if cfg.ablation else cfg.size,
         "hlc": summaries.get("hlc", {}),
         "llc_finetune": summaries.get("llc", {}),
+        **({"selection": state["selection"]} if cfg.validation_episodes else {}),
     }
     rows = {f"hlc {k}": v for k, v in metrics["hlc"].items() if k.startswith("err_")}
     return commit(stage, root, metrics, "train-hlc", rows)

@@ -15,6 +15,7 @@ from helpers import error_line, run_main, stage_opts
 from pake.artifacts import ArtifactStore
 from pake.errors import PakeError
 from pake.eval import report
+from pake.eval.episodes import record
 from pake.eval.methods import METHODS
 from pake.eval.metrics import feasible_workspace, hull_volume_outside_box, paired_bootstrap, succeeded
 from pake.robot import load_spec
@@ -105,10 +106,10 @@ def episode(i: int, xyz) -> dict:
 
 def test_an_episode_that_falls_before_settling_is_scored_over_all_its_steps():
     whole = {"ee_pos": 0.3, "ee_ori": 0.4, "vel_xy": 0.5, "yaw_rate": 0.6}
-    rec = evaluate._record("PAKE", episode(0, [0.5, 0, 0.5]), summary(True, None, whole))
+    rec = record("PAKE", episode(0, [0.5, 0, 0.5]), summary(True, None, whole))
     assert {k: rec[k] for k in report.METRICS} == whole and not rec["settled"] and not rec["success"]
     settled = {"ee_pos": 0.05, "ee_ori": 0.1, "vel_xy": 0.2, "yaw_rate": 0.1}
-    rec = evaluate._record("PAKE", episode(1, [0.5, 0, 0.5]), summary(False, settled, whole))
+    rec = record("PAKE", episode(1, [0.5, 0, 0.5]), summary(False, settled, whole))
     assert rec["ee_pos"] == 0.05 and rec["settled"] and rec["success"]
     assert not succeeded(np.array([True]), 0.0, 0.0)[0]  # a fall never succeeds
     assert not succeeded(np.array([False]), 0.05, 0.25)[0] and not succeeded(np.array([False]), np.nan, 0.0)[0]
@@ -123,9 +124,9 @@ def synthetic_records() -> list[dict]:
     for i, xyz in enumerate(targets):
         base = {"ee_pos": 0.07 if i == 7 else 0.04, "ee_ori": 0.1, "vel_xy": 0.2, "yaw_rate": 0.1}
         shifted = {**base, "ee_pos": base["ee_pos"] + 0.01}
-        records.append(evaluate._record("A", episode(i, xyz), summary(False, base, base)))
+        records.append(record("A", episode(i, xyz), summary(False, base, base)))
         fell = i == 0
-        records.append(evaluate._record("B", episode(i, xyz), summary(fell, None if fell else shifted, shifted)))
+        records.append(record("B", episode(i, xyz), summary(fell, None if fell else shifted, shifted)))
     return records
 
 

@@ -340,6 +340,50 @@ def test_an_hlc_after_the_ablation_trains_only_the_hlc_on_its_frozen_llc(pipelin
         train_hlc.run(opts(root, "ablation=true"), knf.id, llc.id, ablation_ref=ablation.id)
 
 
+def test_selection_prefers_more_successes_then_a_lower_position_error():
+    from pake.hlc.selection import better
+
+    a = {"success_rate": 0.8, "ee_pos": 0.07}
+    assert better(a, {**a, "success_rate": 0.7}) and not better({**a, "success_rate": 0.7}, a)
+    assert better(a, {**a, "ee_pos": 0.08}) and not better(a, a)  # a tie keeps the earlier candidate
+    with pytest.raises(PakeError, match="no HLC to select"):
+        train_hlc.HLCTrainConfig(ablation=True, validation_episodes=4).validate()
+
+
+@pytest.mark.parametrize("winner", ["z=0", "0:hlc"])
+def test_validation_keeps_the_best_candidate(pipeline, monkeypatch, winner):
+    """``validation_episodes``: z = 0 and the HLC after each HLC half-phase are run on held-out
+    episodes (the real episode runner) and the artifact keeps the best. The outcome is forced here
+    to take each branch: when z = 0 wins, the kept HLC acts 0 in every state, on the LLC it was
+    validated on; otherwise the trained HLC is kept."""
+    from pake.hlc import selection
+    from pake.rl.frozen import FrozenPolicy
+    from pake.rl.policy_io import read_meta
+
+    root, knf, llc, _ = pipeline
+    ablation = train_hlc.run(opts(root, "ablation=true"), knf.id, llc.id)
+    real, seen = selection.validate, []
+
+    def forced(*args, **kwargs):
+        got = real(*args, **kwargs)
+        at_zero = args[6]
+        seen.append((at_zero, got))
+        return {**got, "success_rate": float(at_zero == (winner == selection.START))}
+
+    monkeypatch.setattr(selection, "validate", forced)
+    sets = ("validation_episodes=2", f"validation_seed={11 if winner == 'z=0' else 12}")
+    art = train_hlc.run(opts(root, *sets), knf.id, llc.id, ablation_ref=ablation.id)
+    sel = art.manifest["metrics"]["selection"]
+    assert list(sel["scores"]) == ["z=0", "0:hlc"] and sel["kept"] == winner
+    assert [z for z, _ in seen] == [True, False] and all(0 <= g["fall_rate"] <= 1 for _, g in seen)
+    assert not (art.path / train_hlc.SELECTED_DIR).exists() and not art.verify()
+    assert (art.path / "llc/policy.safetensors").read_bytes() == (ablation.path / "llc/policy.safetensors").read_bytes()
+    meta = read_meta(art.path / "hlc")
+    obs = {k: np.random.default_rng(0).normal(size=(5, n)).astype(np.float32) for k, n in meta["observation"].items()}
+    action = FrozenPolicy.load(art.path / "hlc")(obs)
+    assert np.all(action == 0) == (winner == "z=0")
+
+
 def test_paper_profile_spends_the_papers_stage_3_budget():
     cfg = train_hlc.HLCTrainConfig(phases=20, hlc_steps=17_500_000, llc_steps=15_000_000)
     assert train_hlc.PROFILES["paper"] == {"phases": 20, "hlc_steps": 17_500_000, "llc_steps": 15_000_000}

@@ -246,3 +246,16 @@ def _widened(policy, weights: dict[str, torch.Tensor], opt: dict) -> tuple[dict[
             t = state[name]
             state[name] = torch.cat((t, t.new_zeros(t.shape[0], extra)), dim=1)
     return weights, opt
+
+
+def zero_action_mean(directory: Path) -> None:
+    """Set the saved policy's action layer to zero, so that its deterministic action is 0 in
+    every state (for the HLC: z = 0, stage 3's start; pake/hlc/selection.py). The std, the
+    normaliser and the rest of the network are kept; the training state is left as it was."""
+    path = Path(directory) / POLICY_TENSORS
+    tensors = _tensors(path)
+    for key in [k for k in tensors if k.startswith("action_net.")]:
+        tensors[key] = torch.zeros_like(tensors[key])
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(tensors, str(tmp))
+    tmp.replace(path)  # whole or not at all
