@@ -384,6 +384,24 @@ def test_validation_keeps_the_best_candidate(pipeline, monkeypatch, winner):
     assert np.all(action == 0) == (winner == "z=0")
 
 
+def test_stage_3_fine_tunes_and_runs_an_llc_with_a_state_estimator(pipeline):
+    """An LLC trained with ``ppo.estimator`` (its actor reads a learned base-velocity estimate)
+    keeps its estimator through the (−)HLC's fine-tuning, the HLC after it, and evaluation."""
+    from pake.rl.policy_io import read_meta
+    from stages import train_llc
+
+    root, knf, _, _ = pipeline
+    llc = train_llc.run(opts(root, "ppo.n_workers=0", "ppo.estimator=[8]"))
+    assert read_meta(llc.path)["net"]["estimator"]["hidden"] == [8]
+    ablation = train_hlc.run(opts(root, "ablation=true"), knf.id, llc.id)
+    assert read_meta(ablation.path / "llc")["net"]["estimator"] == read_meta(llc.path)["net"]["estimator"]
+    art = train_hlc.run(opts(root), knf.id, llc.id, ablation_ref=ablation.id)
+    report = evaluate.run(
+        opts(root), method_flags=[f"PAKE={art.id}", f"(-)HLC={ablation.id}", f"LLC at z=0={llc.id}"], knf_ref=knf.id
+    )
+    assert set(report.manifest["metrics"]["table"]) == {"PAKE", "(-)HLC", "LLC at z=0"}
+
+
 def test_paper_profile_spends_the_papers_stage_3_budget():
     cfg = train_hlc.HLCTrainConfig(phases=20, hlc_steps=17_500_000, llc_steps=15_000_000)
     assert train_hlc.PROFILES["paper"] == {"phases": 20, "hlc_steps": 17_500_000, "llc_steps": 15_000_000}
