@@ -131,8 +131,9 @@ def artifacts_ship(
     artifacts_dir: o.ArtifactsDir = None,
 ) -> None:
     """Copy a finished artifact for shipping: its manifest and files, checked in full before and
-    after; its TensorBoard logs (tb/) are left out, and so is the policies' training state unless
-    --with-training (both optional parts: the copy verifies whole without them).
+    after; its TensorBoard logs (tb/) are left out where a learning-curve CSV holds their scalars,
+    and so is the policies' training state unless --with-training (both optional parts: the copy
+    verifies whole without them).
     Stages then install it by its id (docs/artifacts.md#shipped-artifacts)."""
     from pake.artifacts import ArtifactStore
     from pake.artifacts.store import Artifact, read_manifest, ship

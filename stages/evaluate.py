@@ -20,7 +20,7 @@ from pake import ranges
 from pake.artifacts import Artifact, ArtifactStore
 from pake.config import added_field, from_dict, to_dict
 from pake.errors import PakeError
-from pake.eval.episodes import EPISODE_S, SETTLE_S, TARGETS, episode_specs, run_episodes
+from pake.eval.episodes import EPISODE_S, LOCKSTEP, SETTLE_S, TARGETS, episode_specs, run_episodes
 from pake.eval.methods import METHODS, MethodInputs
 from pake.eval.report import build_table, write_outputs
 from pake.hlc.env import HLCEnvConfig
@@ -56,7 +56,7 @@ class EvaluateConfig:
     episode_s: float = EPISODE_S
     settle_s: float = SETTLE_S
     workers: int = 2
-    lockstep: int = 16  # episodes a worker steps together (batched KNF decodes and inference)
+    lockstep: int = LOCKSTEP
     # One of TARGETS; "bezier" has no Table II or Fig. 5 (no one target per episode).
     targets: str = added_field("fixed")
     # Decode-time clearance for every method that decodes the KNF (env.knf_clearance; docs/knf.md).

@@ -26,8 +26,8 @@ latent of rms ≈ 0.11, which made the untrained HLC worse than z = 0), and its 
 small (``hlc_ppo.log_std_init``) with no entropy bonus to grow it: an exploration of std 0.61 in
 action space (latent std ≈ 0.37) shook the arm enough to raise the LLC's falls from 38 % to
 50–56 %. With ``validation_episodes`` the artifact keeps the best of z = 0 and the HLC after each
-HLC half-phase on held-out episodes (pake/hlc/selection.py), so it never ends worse than where it
-started. Rerunning the same command continues after the last finished half-phase (with or
+phase on held-out episodes (pake/hlc/selection.py), so on those episodes it never ends worse
+than where it started. Rerunning the same command continues after the last finished half-phase (with or
 without ``--resume``; only ``--force`` starts over).
 """
 
@@ -63,8 +63,9 @@ KIND = "hlc"
 # HLC-large is the paper's network (same as the LLC, Sec. III-D.1); HLC-small a quarter of it.
 SIZES = {"large": ((256, 128), (512, 256, 128)), "small": ((128, 64), (256, 128, 64))}
 STATE_FILE = "phase_state.json"
-SELECTED_DIR = "selected"  # the best candidate so far (its hlc/ and llc/), while validating
+CANDIDATES_DIR = "candidates"  # the best validated candidate so far (its hlc/ and llc/)
 HLC_LOG_STD_INIT = -2.0
+VALIDATION_SEED = 7  # neither Table I's seed (0) nor eval-llc's (1)
 
 
 @dataclass
@@ -79,10 +80,10 @@ class HLCTrainConfig:
     order: tuple[str, str] = ("llc", "hlc")  # which controller trains first in each phase
     # (−)HLC: stage 3 with no HLC, the LLC fine-tuned at z = 0 for the same budget (Sec. IV-B).
     ablation: bool = added_field(False)
-    # Validation episodes per candidate HLC (z = 0 and each HLC half-phase's; pake/hlc/selection.py):
+    # Validation episodes per candidate HLC (z = 0 and each phase's; pake/hlc/selection.py):
     # the artifact keeps the best. 0 keeps the last HLC, PPO's result.
     validation_episodes: int = added_field(0)
-    validation_seed: int = added_field(7)  # neither Table I's seed (0) nor eval-llc's (1)
+    validation_seed: int = added_field(VALIDATION_SEED)
     # Initial std e^-2 = 0.14 in action space, latent std ≈ 0.09: small next to the KNF's latent
     # scale 0.7, so the untrained HLC behaves like z = 0 (see the module docstring).
     hlc_ppo: PPOConfig = field(default_factory=lambda: PPOConfig(log_std_init=HLC_LOG_STD_INIT, ent_coef=0.0))
@@ -99,6 +100,8 @@ class HLCTrainConfig:
             raise PakeError(f"hlc_steps={self.hlc_steps}, llc_steps={self.llc_steps}: expected ≥ 1 and ≥ 0")
         if self.validation_episodes < 0:
             raise PakeError(f"validation_episodes={self.validation_episodes}: expected ≥ 0 (0: keep the last HLC)")
+        if self.validation_seed != VALIDATION_SEED and not self.validation_episodes:
+            raise PakeError(f"validation_seed={self.validation_seed} with validation_episodes=0: nothing is validated")
         if self.ablation and self.validation_episodes:
             raise PakeError("validation_episodes with ablation=true: the (−)HLC run has no HLC to select")
         if self.ablation and self.llc_steps == 0:
@@ -294,47 +297,63 @@ def _half_phase(cfg: HLCTrainConfig, stage: StageRun, root: Path, state: dict, p
 
 def _validate(cfg: HLCTrainConfig, stage: StageRun, root: Path, state: dict, spec, knf_path: str, store_root: str,
               key: str) -> None:  # fmt: skip
-    """Score candidate ``key`` (START: z = 0 on the current LLC; else the HLC and LLC as that
-    half-phase left them) once on the validation episodes, and snapshot it while it is the best."""
+    """Score candidate ``key`` (START: z = 0 on the current LLC; else the HLC and LLC as the
+    phase ``key`` left them) once on the validation episodes. The best so far is copied to
+    ``candidates/<key>`` before the state names it, and the one it replaces is removed only after,
+    so a crash anywhere leaves the kept candidate's files whole."""
     sel = state.setdefault("selection", {"scores": {}, "kept": None})
     if not cfg.validation_episodes or key in sel["scores"]:
         return
     episodes = selection.ValidationEpisodes(cfg.validation_seed, cfg.validation_episodes)
-    workers = max(1, cfg.hlc_ppo.n_workers)
     at_zero = key == selection.START
     stage.log(f"validating {'z = 0' if at_zero else f'the HLC after {key}'} on {episodes.episodes} episodes")
-    got = selection.validate(episodes, spec, cfg.env, root, knf_path, store_root, at_zero, workers)
+    got = selection.validate(
+        episodes, spec, cfg.env, root, knf_path, store_root, at_zero, max(1, cfg.hlc_ppo.n_workers)
+    )
+    torch.set_num_threads(cfg.hlc_ppo.torch_threads)  # an in-process validation ran on one thread
     kept = sel["kept"]
     if kept is None or selection.better(got, sel["scores"][kept]):
-        tmp = root / f"{SELECTED_DIR}.tmp"
+        tmp = _candidate_dir(root, f".tmp-{key}")
         remove_dir(tmp)
         for part in ("llc",) if at_zero else ("llc", "hlc"):
             shutil.copytree(root / part, tmp / part)
-        swap_dir(tmp, root / SELECTED_DIR)
+        swap_dir(tmp, _candidate_dir(root, key))
         sel["kept"] = key
     sel["scores"][key] = got
+    write_atomic(root / STATE_FILE, json.dumps(state))
+    for old in (root / CANDIDATES_DIR).iterdir():  # the candidates it beat, and crashed copies
+        if old != _candidate_dir(root, sel["kept"]):
+            remove_dir(old)
     stage.log(
         f"{key}: success {got['success_rate']:.1%}, falls {got['fall_rate']:.1%}, "
         f"position {got['ee_pos']:.4f} m, orientation {got['ee_ori']:.4f} rad; kept: {sel['kept']}"
     )
-    write_atomic(root / STATE_FILE, json.dumps(state))
+
+
+def _candidate_dir(root: Path, key: str) -> Path:
+    return root / CANDIDATES_DIR / key.replace(":", "-").replace(" ", "-")
 
 
 def _keep_selected(stage: StageRun, root: Path, state: dict) -> None:
     """Put the best validated candidate in ``hlc/`` and ``llc/``: its LLC, and its HLC or, for
     z = 0, the last HLC with its action layer at zero (deterministic action 0 in every state).
-    Copies, so a rerun after a crash here does the same again."""
-    kept, selected = state["selection"]["kept"], root / SELECTED_DIR
-    stage.log(f"keeping {kept} (validation: {state['selection']['scores'][kept]})")
-    for part in ("llc", "hlc"):
-        if (selected / part).is_dir():
-            tmp = root / f"{part}.tmp"
-            remove_dir(tmp)
-            shutil.copytree(selected / part, tmp)
-            swap_dir(tmp, root / part)
-    if kept == selection.START:
-        zero_action_mean(root / "hlc")
-    remove_dir(selected)
+    Done once (``applied`` in the state); the candidates leave the run directory after."""
+    sel = state["selection"]
+    if not sel.get("applied"):
+        kept = _candidate_dir(root, sel["kept"])
+        recover_dir(kept)
+        stage.log(f"keeping {sel['kept']} (validation: {sel['scores'][sel['kept']]})")
+        for part in ("llc", "hlc"):
+            if (kept / part).is_dir():
+                tmp = root / f"{part}.tmp"
+                remove_dir(tmp)
+                shutil.copytree(kept / part, tmp)
+                swap_dir(tmp, root / part)
+        if sel["kept"] == selection.START:
+            zero_action_mean(root / "hlc")
+        sel["applied"] = True
+        write_atomic(root / STATE_FILE, json.dumps(state))
+    remove_dir(root / CANDIDATES_DIR)
 
 
 def run(
@@ -383,13 +402,11 @@ def run(
     with stage.progress() as progress:
         for phase in range(cfg.phases):
             for part in cfg.parts(after_ablation="ablation" in inputs):
-                key = f"{phase}:{part}"
                 if part == "hlc":
                     validate(selection.START)  # z = 0 on the LLC the first HLC half-phase starts on
-                if key not in state["done"]:
+                if f"{phase}:{part}" not in state["done"]:
                     summaries[part] = _half_phase(cfg, stage, root, state, phase, part, env_fn, progress)
-                if part == "hlc":
-                    validate(key)
+            validate(f"phase {phase + 1}")  # the HLC and LLC this phase leaves
     if cfg.validation_episodes:
         _keep_selected(stage, root, state)
     metrics = {

@@ -623,13 +623,17 @@ def test_an_artifact_ships_without_its_training_state_and_stays_whole(tmp_path):
     from pake.artifacts.store import ship
 
     files = {"llc/policy.safetensors": b"actor" * 10, "llc/training.safetensors": b"critic" * 100, "log.txt": b"x",
-             "tb/hlc_0/events.out.tfevents.1": b"scalars"}  # fmt: skip
+             "tb/hlc_0/events.out.tfevents.1": b"scalars", "learning_curve_hlc.csv": b"step"}  # fmt: skip
     art = fake(tmp_path / "store", "hlc", files=files)
     slim = ship(art, tmp_path / "pretrained" / "hlc-local")
     assert (
         not (slim.path / "llc" / "training.safetensors").exists() and (slim.path / "llc/policy.safetensors").is_file()
     )
-    assert not (slim.path / "tb").exists()  # TensorBoard logs never ship
+    assert not (slim.path / "tb").exists()  # TensorBoard logs: the curve CSV holds their scalars
+    knf = fake(tmp_path / "store", "knf", files={"knf.safetensors": b"w", "tb/events.out.tfevents.1": b"s"})
+    assert (
+        ship(knf, tmp_path / "pretrained" / "knf-local").path / "tb/events.out.tfevents.1"
+    ).is_file()  # its only curve
     assert slim.verify() == [] and slim.content_hash == art.content_hash and slim.id == art.id
     full = ship(art, tmp_path / "pretrained" / "hlc-full", with_training=True)
     assert (full.path / "llc" / "training.safetensors").read_bytes() == files["llc/training.safetensors"]

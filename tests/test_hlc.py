@@ -350,38 +350,67 @@ def test_selection_prefers_more_successes_then_a_lower_position_error():
         train_hlc.HLCTrainConfig(ablation=True, validation_episodes=4).validate()
 
 
-@pytest.mark.parametrize("winner", ["z=0", "0:hlc"])
-def test_validation_keeps_the_best_candidate(pipeline, monkeypatch, winner):
-    """``validation_episodes``: z = 0 and the HLC after each HLC half-phase are run on held-out
-    episodes (the real episode runner) and the artifact keeps the best. The outcome is forced here
-    to take each branch: when z = 0 wins, the kept HLC acts 0 in every state, on the LLC it was
-    validated on; otherwise the trained HLC is kept."""
+def _forced_validation(monkeypatch, root: Path, winner: str) -> list[tuple[str, bool, dict]]:
+    """Run the real validation, then force its outcome so that ``winner`` scores best; each call
+    is recorded with a hash of the LLC it validated and whether it ran z = 0."""
+    import hashlib
+    import inspect
+
     from pake.hlc import selection
+
+    real, seen = selection.validate, []
+
+    def forced(*args, **kwargs):
+        bound = inspect.signature(real).bind(*args, **kwargs).arguments
+        got = real(*args, **kwargs)
+        llc_hash = hashlib.sha256((bound["root"] / "llc" / "policy.safetensors").read_bytes()).hexdigest()
+        seen.append((llc_hash, bound["at_zero"], got))
+        n = len(seen) - 1  # the candidates in order: z=0, phase 1, phase 2, ...
+        return {**got, "success_rate": float(n == winner)}
+
+    monkeypatch.setattr(selection, "validate", forced)
+    return seen
+
+
+@pytest.mark.parametrize("winner", ["z=0", "phase 1"])
+def test_validation_keeps_the_best_candidate(pipeline, monkeypatch, winner):
+    """``validation_episodes``: z = 0 and the HLC each phase leaves are run on held-out episodes
+    (the real episode runner) and the artifact keeps the best. The outcome is forced here to take
+    each branch: when z = 0 wins, the kept HLC acts 0 in every state, on the LLC it was validated
+    on; otherwise the trained HLC is kept."""
     from pake.rl.frozen import FrozenPolicy
     from pake.rl.policy_io import read_meta
 
     root, knf, llc, _ = pipeline
     ablation = train_hlc.run(opts(root, "ablation=true"), knf.id, llc.id)
-    real, seen = selection.validate, []
-
-    def forced(*args, **kwargs):
-        got = real(*args, **kwargs)
-        at_zero = args[6]
-        seen.append((at_zero, got))
-        return {**got, "success_rate": float(at_zero == (winner == selection.START))}
-
-    monkeypatch.setattr(selection, "validate", forced)
+    seen = _forced_validation(monkeypatch, root, 0 if winner == "z=0" else 1)
     sets = ("validation_episodes=2", f"validation_seed={11 if winner == 'z=0' else 12}")
     art = train_hlc.run(opts(root, *sets), knf.id, llc.id, ablation_ref=ablation.id)
     sel = art.manifest["metrics"]["selection"]
-    assert list(sel["scores"]) == ["z=0", "0:hlc"] and sel["kept"] == winner
-    assert [z for z, _ in seen] == [True, False] and all(0 <= g["fall_rate"] <= 1 for _, g in seen)
-    assert not (art.path / train_hlc.SELECTED_DIR).exists() and not art.verify()
+    assert list(sel["scores"]) == ["z=0", "phase 1"] and sel["kept"] == winner and sel["applied"]
+    assert [z for _, z, _ in seen] == [True, False] and all(0 <= g["fall_rate"] <= 1 for *_, g in seen)
+    assert not (art.path / train_hlc.CANDIDATES_DIR).exists() and not art.verify()
     assert (art.path / "llc/policy.safetensors").read_bytes() == (ablation.path / "llc/policy.safetensors").read_bytes()
     meta = read_meta(art.path / "hlc")
     obs = {k: np.random.default_rng(0).normal(size=(5, n)).astype(np.float32) for k, n in meta["observation"].items()}
     action = FrozenPolicy.load(art.path / "hlc")(obs)
     assert np.all(action == 0) == (winner == "z=0")
+    with pytest.raises(PakeError, match="nothing is validated"):
+        train_hlc.HLCTrainConfig(validation_seed=3).validate()
+
+
+def test_validation_keeps_a_candidates_own_llc_in_the_alternating_schedule(pipeline, monkeypatch):
+    """Without ``--ablation`` the LLC changes every phase: the kept HLC comes with the LLC it was
+    validated with, not the last one."""
+    import hashlib
+
+    root, knf, llc, _ = pipeline
+    seen = _forced_validation(monkeypatch, root, 1)
+    art = train_hlc.run(opts(root, "phases=2", "validation_episodes=1"), knf.id, llc.id)
+    assert list(art.manifest["metrics"]["selection"]["scores"]) == ["z=0", "phase 1", "phase 2"]
+    hashes = [h for h, _, _ in seen]
+    assert hashes[1] != hashes[2]  # phase 2 fine-tuned the LLC further
+    assert hashlib.sha256((art.path / "llc/policy.safetensors").read_bytes()).hexdigest() == hashes[1]
 
 
 def test_stage_3_fine_tunes_and_runs_an_llc_with_a_state_estimator(pipeline):

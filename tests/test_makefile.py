@@ -86,3 +86,18 @@ def test_make_reproduce_trains_every_stage_itself_in_its_own_root(tmp_path):
     assert len(calls) == 9 and all(c[c.index("--artifacts-dir") + 1] == str(root) for c in calls)
     trained = [c for c in calls if c[0].startswith("train-")]
     assert len(trained) == 6 and all("--no-shipped" in c for c in trained)
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="needs GNU make")
+def test_make_all_episodes_runs_a_report_of_its_own_after_the_default_one(tmp_path):
+    bin_dir = fake_bin(tmp_path)
+    artifacts = tmp_path / "a"
+    assert make(bin_dir, "all", f"ARTIFACTS={artifacts}").returncode == 0
+    first = logged_calls(bin_dir)
+    proc = make(bin_dir, "all", f"ARTIFACTS={artifacts}", "EPISODES=500")
+    assert proc.returncode == 0, proc.stderr
+    added = logged_calls(bin_dir)[len(first) :]
+    assert [c[0] for c in added] == ["evaluate"]  # the stages are up to date, the report is another one
+    assert "episodes=500" in added[0] and added[0][added[0].index("--set") + 1] == "episodes=500"
+    assert added[0][added[0].index("--stamp") + 1] == f"{artifacts}/.stamps/smoke/report-500"
+    assert not any(a.startswith("episodes=") for a in next(c for c in first if c[0] == "evaluate"))

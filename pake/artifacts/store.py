@@ -47,10 +47,11 @@ PARTIAL_PREFIX = ".partial-"
 PARTIAL_RUN = "run.json"
 # The optional parts of an artifact, which nothing reads to use it, so an artifact shipped without
 # them is whole: a policy's training state (critic, optimiser moments; pake/rl/policy_io.py), which
-# only continuing its training needs, and the TensorBoard event files, the learning curve's scalars
-# again for `tensorboard --logdir` (learning_curve.csv holds them), never shipped.
+# only continuing its training needs, and the TensorBoard event files (for `tensorboard --logdir`),
+# which a shipped copy leaves out where a learning-curve CSV holds the same scalars.
 TRAINING_STATE = "training.safetensors"
 TENSORBOARD_DIR = "tb"
+CURVE_CSV = "learning_curve*.csv"  # the policy stages' curves (pake/rl/callbacks.py); the KNF has only tb/
 SHIPPED_DIR = "pretrained"  # shipped artifacts: <store>/pretrained and the repository's artifacts/pretrained
 REPO_SHIPPED = Path(__file__).resolve().parents[2] / "artifacts" / SHIPPED_DIR
 CONTENT_HASH_LEN = 16  # hex digits of an artifact's content hash (what dependants record)
@@ -181,17 +182,21 @@ def _is_tensorboard(rel: str) -> bool:
 
 def ship(art: Artifact, dest: Path, with_training: bool = False) -> Artifact:
     """A copy of ``art`` in the new directory ``dest`` (``pake artifacts ship``), checked in full
-    before and after, without its TensorBoard logs and, unless ``with_training``, without its
-    training state. Built beside ``dest`` and renamed into place, so ``dest`` is whole or absent."""
+    before and after, without its TensorBoard logs where a learning-curve CSV holds their scalars
+    and, unless ``with_training``, without its training state. Built beside ``dest`` and renamed
+    into place, so ``dest`` is whole or absent."""
     if dest.exists():
         raise PakeError(f"--to {dest}: already exists; ship into a new directory")
     if problems := art.verify(deep=True):
         raise PakeError(f"artifact {art.path}: corrupted ({'; '.join(problems[:3])})")
     tmp = dest.with_name(f".ship-{dest.name}")
     shutil.rmtree(tmp, ignore_errors=True)
+    has_curve = any(Path(rel).match(CURVE_CSV) for rel in art.manifest["files"])
     try:
         for rel in [*art.manifest["files"], MANIFEST]:
-            if _is_tensorboard(rel) or (is_optional(rel) and not with_training) or not (art.path / rel).is_file():
+            # TensorBoard logs where the curve CSV holds their scalars; the training state unless asked for.
+            left_out = has_curve if _is_tensorboard(rel) else is_optional(rel) and not with_training
+            if left_out or not (art.path / rel).is_file():
                 continue  # left out here, or already by an earlier ship
             (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(art.path / rel, tmp / rel)

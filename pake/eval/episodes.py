@@ -27,6 +27,7 @@ from pake.workers import worker_pool
 # Table I's episodes: 6 s, scored after 2 s of settling (Sec. IV-C).
 EPISODE_S = 6.0
 SETTLE_S = 2.0
+LOCKSTEP = 16  # episodes a worker steps together (batched KNF decodes and inference)
 TARGETS = ("fixed", "bezier")  # Table I's fixed EE targets (Sec. IV-B), or training's moving ones (Sec. III-D)
 
 

@@ -1,5 +1,6 @@
-"""Which HLC stage 3 keeps: its start, z = 0 on the run's LLC (what the (−)HLC runs), or the HLC
-after one of its half-phases, whichever does best on held-out validation episodes.
+"""Which HLC stage 3 keeps: its start, z = 0 on the LLC the first HLC half-phase trains on (after
+the (−)HLC run, ``--ablation``: what the (−)HLC runs), or the HLC and LLC that one of its phases
+leaves, whichever does best on held-out validation episodes.
 
 At the local budget PPO moves the HLC's mean off z = 0 before its critic can tell the latents
 apart, and every such HLC so far did worse than z = 0 (docs/hlc.md#results). Validating each
@@ -16,13 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pake.eval.episodes import EPISODE_S, SETTLE_S, episode_specs, run_episodes
+from pake.eval.episodes import EPISODE_S, LOCKSTEP, SETTLE_S, episode_specs, run_episodes
 from pake.eval.methods import MethodInputs
 from pake.hlc.env import HLCEnvConfig
 from pake.robot import RobotSpec
 
 START = "z=0"  # the candidate before any HLC training
-LOCKSTEP = 16  # episodes a worker steps together, as in pake evaluate
 
 
 @dataclasses.dataclass(frozen=True)

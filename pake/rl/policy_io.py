@@ -32,7 +32,7 @@ from pake.safe_io import flatten_optimizer, unflatten_optimizer
 
 FORMAT = 1
 POLICY_TENSORS = "policy.safetensors"
-TRAINING_TENSORS = TRAINING_STATE  # the optional part of an artifact (pake/artifacts/store.py)
+TRAINING_TENSORS = TRAINING_STATE  # an optional part of an artifact (pake/artifacts/store.py)
 POLICY_JSON = "policy.json"
 POLICY_FILES = (POLICY_TENSORS, POLICY_JSON)  # what inference needs
 ACTOR_PREFIXES = ("log_std", "mlp_extractor.estimator.", "mlp_extractor.policy_net.", "action_net.")
