@@ -301,8 +301,10 @@ def _validate(cfg: HLCTrainConfig, stage: StageRun, root: Path, state: dict, spe
     phase ``key`` left them) once on the validation episodes. The best so far is copied to
     ``candidates/<key>`` before the state names it, and the one it replaces is removed only after,
     so a crash anywhere leaves the kept candidate's files whole."""
+    if not cfg.validation_episodes:
+        return  # the state (an artifact file) stays as without validation
     sel = state.setdefault("selection", {"scores": {}, "kept": None})
-    if not cfg.validation_episodes or key in sel["scores"]:
+    if key in sel["scores"]:
         return
     episodes = selection.ValidationEpisodes(cfg.validation_seed, cfg.validation_episodes)
     at_zero = key == selection.START
