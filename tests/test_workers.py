@@ -89,6 +89,8 @@ def test_workers_die_with_a_killed_parent(tmp_path):
 
 
 def test_the_stages_run_their_workers_in_such_pools():
-    for stage in ("evaluate", "eval_llc"):
-        source = (REPO / "stages" / f"{stage}.py").read_text()
-        assert "worker_pool(" in source and ".Pool(" not in source, stage
+    # pake evaluate's episode runner (and the HLC's validation) lives in pake/eval/episodes.py.
+    for path in ("stages/eval_llc.py", "pake/eval/episodes.py"):
+        source = (REPO / path).read_text()
+        assert "worker_pool(" in source and ".Pool(" not in source, path
+    assert ".Pool(" not in (REPO / "stages" / "evaluate.py").read_text()
