@@ -20,7 +20,7 @@ from pake import ranges
 from pake.artifacts import Artifact, ArtifactStore
 from pake.config import added_field, from_dict, to_dict
 from pake.errors import PakeError
-from pake.eval.episodes import EPISODE_S, LOCKSTEP, SETTLE_S, TARGETS, episode_specs, run_episodes
+from pake.eval.episodes import EPISODE_S, LOCKSTEP, SETTLE_S, TARGETS, episode_specs, run_episodes, with_timing
 from pake.eval.methods import METHODS, MethodInputs
 from pake.eval.report import build_table, write_outputs
 from pake.hlc.env import HLCEnvConfig
@@ -145,7 +145,7 @@ def _method_env(art: Artifact, reference: HLCEnvConfig | None, cfg: EvaluateConf
     else:
         llc = from_dict(LLCEnvConfig, art.config["env"], source=source)
         env = dataclasses.replace(reference, llc=llc) if reference is not None else HLCEnvConfig(llc=llc)
-    env.llc.episode_s, env.llc.settle_s = cfg.episode_s, cfg.settle_s
+    env = with_timing(env, cfg)
     env.knf_clearance = env.knf_clearance or cfg.knf_clearance
     return env
 

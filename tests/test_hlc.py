@@ -357,6 +357,18 @@ def test_selection_prefers_more_successes_then_a_lower_position_error():
         train_hlc.HLCTrainConfig(ablation=True, validation_episodes=4).validate()
 
 
+def test_a_protocols_timing_replaces_a_methods_own_and_leaves_it_unchanged():
+    """Validation and `pake evaluate` run a method in its own env with the protocol's clock."""
+    from pake.eval.episodes import with_timing
+    from pake.hlc.selection import ValidationEpisodes
+
+    own = HLCEnvConfig()
+    own.llc.episode_s, own.llc.settle_s = 20.0, 0.5
+    timed = with_timing(own, ValidationEpisodes(episodes=4, seed=7))
+    assert (timed.llc.episode_s, timed.llc.settle_s) == (6.0, 2.0)
+    assert (own.llc.episode_s, own.llc.settle_s) == (20.0, 0.5) and timed.llc.commands == own.llc.commands
+
+
 def _forced_validation(monkeypatch, root: Path, winner: str) -> list[tuple[str, bool, dict]]:
     """Run the real validation, then force its outcome so that ``winner`` scores best; each call
     is recorded with a hash of the LLC it validated and whether it ran z = 0."""

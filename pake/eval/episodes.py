@@ -10,6 +10,7 @@ record of its errors (docs/evaluate.md: every episode enters every number).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Protocol
 
 import numpy as np
@@ -45,6 +46,13 @@ class EpisodeSettings(Protocol):
     def settle_s(self) -> float: ...
     @property
     def targets(self) -> str: ...
+
+
+def with_timing(env: HLCEnvConfig, timing: EpisodeSettings) -> HLCEnvConfig:
+    """A copy of a method's env whose episodes last and settle as ``timing`` says: the method
+    keeps the interface it was trained with, the protocol sets the clock."""
+    llc = dataclasses.replace(env.llc, episode_s=timing.episode_s, settle_s=timing.settle_s)
+    return dataclasses.replace(env, llc=llc)
 
 
 def episode_specs(cfg: EpisodeSettings, spec: RobotSpec, env: HLCEnvConfig) -> list[dict]:

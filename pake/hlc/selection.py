@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pake.eval.episodes import EPISODE_S, LOCKSTEP, SETTLE_S, episode_specs, run_episodes
+from pake.eval.episodes import EPISODE_S, LOCKSTEP, SETTLE_S, episode_specs, run_episodes, with_timing
 from pake.eval.methods import MethodInputs
 from pake.hlc.env import HLCEnvConfig
 from pake.robot import RobotSpec
@@ -66,8 +66,7 @@ def validate(
 ) -> dict[str, float]:
     """Score the candidate in the run directory ``root`` (its ``llc/`` and, unless ``at_zero``,
     its ``hlc/``) on the validation episodes, as ``pake evaluate`` runs PAKE or z = 0."""
-    env = dataclasses.replace(env, llc=dataclasses.replace(env.llc))
-    env.llc.episode_s, env.llc.settle_s = episodes.episode_s, episodes.settle_s
+    env = with_timing(env, episodes)
     method = "(-)HLC on PAKE's LLC" if at_zero else "PAKE"
     inputs = MethodInputs(spec, env, root, knf_path, artifacts_dir)
     return score(run_episodes(method, inputs, episode_specs(episodes, spec, env), workers, LOCKSTEP))
