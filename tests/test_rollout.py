@@ -5,6 +5,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from stable_baselines3.common.vec_env import VecNormalize
 
 from pake.rl.ppo_config import PPOConfig
@@ -38,6 +39,9 @@ class CounterEnv(gym.Env):
         super().reset(seed=seed)
         self.t = 0
         return self._obs(), {}
+
+    def set_curriculum(self, factor: float) -> None:
+        """What a training run's callback sets every rollout (λ_c); the counter has none."""
 
     def step(self, action):
         self.t += 1
@@ -109,3 +113,40 @@ def test_part_stepping_covers_every_env_once():
             assert rewards.tolist() == pytest.approx((idx + 0.1).tolist()) and len(infos) == len(idx)
     finally:
         venv.close()
+
+
+def test_a_critic_warmup_trains_the_critic_alone_then_releases_the_actor(tmp_path):
+    """``ppo.critic_warmup_steps``: the updates within the warm-up move the critic and leave the
+    action distribution (trunk, action layer, log std) exactly as it started; the next moves it."""
+    import copy
+
+    from rich.progress import Progress
+
+    from pake.rl.policy import actor_parameters
+    from pake.rl.training import PPORunner, RunOutput
+
+    n_envs, n_steps = 4, 8
+    ppo = PPOConfig(
+        n_envs=n_envs, n_workers=0, n_steps=n_steps, batch_size=n_envs * n_steps, pi=(8,), vf=(8,),
+        ent_coef=0.01, critic_warmup_steps=2 * n_envs * n_steps, checkpoint_every=100,
+    )  # fmt: skip
+    venv = VecNormalize(BatchedSubprocVecEnv(CounterEnv, n_envs, 0), gamma=ppo.gamma)
+    venv.seed(0)
+    model = build_model(ppo, 0, venv, None)
+    runner = PPORunner(model, ppo, RunOutput(tmp_path, Progress(disable=True)), episode_key="no episode statistics")
+
+    def snapshot():
+        actor = [p.detach().clone() for p in actor_parameters(model.policy)]
+        return actor, copy.deepcopy(model.policy.mlp_extractor.value_net.state_dict())
+
+    try:
+        actor0, critic0 = snapshot()
+        runner.learn(ppo.critic_warmup_steps, "warm-up")  # two rollouts, two updates
+        actor1, critic1 = snapshot()
+        runner.learn(n_envs * n_steps, "released", continues=True)
+        actor2, _ = snapshot()
+    finally:
+        venv.close()
+    assert all(torch.equal(a, b) for a, b in zip(actor0, actor1))
+    assert any(not torch.equal(critic0[k], critic1[k]) for k in critic0)
+    assert any(not torch.equal(a, b) for a, b in zip(actor1, actor2))

@@ -191,6 +191,22 @@ class TrainingCallback(RolloutThreads):
         self.logger.record("train/estimator_mse", mse)
         self.estimator_data = None
 
+    def _hold_actor_while_the_critic_warms_up(self) -> None:
+        """Before PPO's update on this rollout: the actor is held while the run's steps, this
+        rollout's included, are within ``ppo.critic_warmup_steps`` (set from the step count each
+        time, so a resumed run holds exactly where an uninterrupted one would)."""
+        from stable_baselines3.common.policies import ActorCriticPolicy
+
+        from pake.rl.policy import hold_actor
+
+        warmup, policy = self.runner.ppo.critic_warmup_steps, self.model.policy
+        if not warmup:
+            return
+        assert isinstance(policy, ActorCriticPolicy)  # PPO's
+        held = self.num_timesteps <= warmup
+        hold_actor(policy, held)
+        self.logger.record("train/actor_held", float(held))
+
     def summary(self) -> dict:
         eps = list(self.episodes)
         if not eps:
@@ -211,6 +227,7 @@ class TrainingCallback(RolloutThreads):
     def _on_rollout_end(self) -> None:
         super()._on_rollout_end()
         self._keep_estimator_data()
+        self._hold_actor_while_the_critic_warms_up()
         now = time.perf_counter()
         rate = (self.num_timesteps - self.steps_iter) / max(now - self.t_iter, 1e-9)
         self.t_iter, self.steps_iter = now, self.num_timesteps

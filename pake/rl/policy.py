@@ -127,6 +127,23 @@ def state_estimator(policy) -> tuple[StateEstimator, torch.optim.Optimizer] | No
     return None
 
 
+def actor_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
+    """What PPO's update moves in the action distribution: the actor's trunk, its action layer
+    and the log std (not a state estimator, which has its own optimiser and target)."""
+    extractor = policy.mlp_extractor
+    trunk = extractor.policy_net if isinstance(extractor, AsymmetricMlpExtractor) else extractor
+    params = [*trunk.parameters(), *policy.action_net.parameters()]
+    log_std = getattr(policy, "log_std", None)
+    return params + ([log_std] if isinstance(log_std, nn.Parameter) else [])
+
+
+def hold_actor(policy: ActorCriticPolicy, held: bool) -> None:
+    """Hold (or release) the action distribution: held, PPO's update trains the critic alone,
+    since parameters without a gradient are skipped by Adam and add nothing to the clip norm."""
+    for param in actor_parameters(policy):
+        param.requires_grad_(not held)
+
+
 def zero_mean_actions(policy: ActorCriticPolicy) -> None:
     """Start the action layer at zero: the mean action is 0 in every state, the std unchanged.
     PyTorch's default init (SB3 keeps it without ``ortho_init``) gives a state-dependent mean of

@@ -54,6 +54,10 @@ class PPOConfig:
     estimator: tuple[int, ...] = added_field(())
     estimator_lr: float = added_field(1e-3)
     estimator_epochs: int = added_field(2)
+    # Critic warm-up: over the first ``critic_warmup_steps`` env steps of a run (of each stage-3
+    # half-phase) PPO's updates train the critic alone and the action distribution stays as it
+    # started, so the actor's first steps follow advantages from a critic that has seen returns.
+    critic_warmup_steps: int = added_field(0)
 
     def validate(self, key: str) -> None:
         """Range checks before any env starts (``key``: where this config sits, e.g. ``ppo``)."""
@@ -83,3 +87,4 @@ class PPOConfig:
             ranges.layer_sizes(f"{key}.estimator", self.estimator)
         ranges.between(f"{key}.estimator_lr", self.estimator_lr, 0.0, MAX_LEARNING_RATE, low_open=True)
         ranges.at_least(f"{key}.estimator_epochs", self.estimator_epochs, 1)
+        ranges.at_least(f"{key}.critic_warmup_steps", self.critic_warmup_steps, 0)
