@@ -42,11 +42,13 @@ from typing import Literal
 
 import torch
 
+from pake import ranges
 from pake.artifacts import Artifact, ArtifactStore
 from pake.artifacts.atomic import recover_dir, remove_dir, swap_dir, write_atomic
 from pake.artifacts.store import is_optional
 from pake.config import added_field, from_dict, to_dict
 from pake.errors import PakeError
+from pake.eval.episodes import EPISODE_S, SETTLE_S
 from pake.hlc import selection
 from pake.hlc.env import HLCEnvConfig, SystemEnv
 from pake.llc.env import LLCEnvConfig
@@ -84,6 +86,9 @@ class HLCTrainConfig:
     # the artifact keeps the best. 0 keeps the last HLC, PPO's result.
     validation_episodes: int = added_field(0)
     validation_seed: int = added_field(VALIDATION_SEED)
+    # The validation episodes' clock: Table I's (6 s, scored after 2 s); shorter at the smoke profile.
+    validation_episode_s: float = added_field(EPISODE_S)
+    validation_settle_s: float = added_field(SETTLE_S)
     # Initial std e^-2 = 0.14 in action space, latent std ≈ 0.09: small next to the KNF's latent
     # scale 0.7, so the untrained HLC behaves like z = 0 (see the module docstring).
     hlc_ppo: PPOConfig = field(default_factory=lambda: PPOConfig(log_std_init=HLC_LOG_STD_INIT, ent_coef=0.0))
@@ -102,6 +107,8 @@ class HLCTrainConfig:
             raise PakeError(f"validation_episodes={self.validation_episodes}: expected ≥ 0 (0: keep the last HLC)")
         if self.validation_seed != VALIDATION_SEED and not self.validation_episodes:
             raise PakeError(f"validation_seed={self.validation_seed} with validation_episodes=0: nothing is validated")
+        ranges.positive("validation_episode_s", self.validation_episode_s)
+        ranges.between("validation_settle_s", self.validation_settle_s, 0.0, self.validation_episode_s, high_open=True)
         if self.ablation and self.validation_episodes:
             raise PakeError("validation_episodes with ablation=true: the (−)HLC run has no HLC to select")
         if self.ablation and self.llc_steps == 0:
@@ -127,6 +134,8 @@ PROFILES = {
         "llc_steps": 128,
         "env.llc.episode_s": 0.5,
         "env.llc.settle_s": 0.1,
+        "validation_episode_s": 1.0,  # pake evaluate's smoke clock
+        "validation_settle_s": 0.3,
         **{f"hlc_ppo.{k}": v for k, v in _SMOKE_PPO.items()},
         **{f"llc_ppo.{k}": v for k, v in _SMOKE_PPO.items()},
     },
@@ -306,7 +315,9 @@ def _validate(cfg: HLCTrainConfig, stage: StageRun, root: Path, state: dict, spe
     sel = state.setdefault("selection", {"scores": {}, "kept": None})
     if key in sel["scores"]:
         return
-    episodes = selection.ValidationEpisodes(cfg.validation_seed, cfg.validation_episodes)
+    episodes = selection.ValidationEpisodes(
+        cfg.validation_seed, cfg.validation_episodes, cfg.validation_episode_s, cfg.validation_settle_s
+    )
     at_zero = key == selection.START
     stage.log(f"validating {'z = 0' if at_zero else f'the HLC after {key}'} on {episodes.episodes} episodes")
     got = selection.validate(
