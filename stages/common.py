@@ -62,11 +62,16 @@ def robot_hash(spec: RobotSpec, kind: str) -> str:
 def note_other_robot(console: Console, art: Artifact, spec: RobotSpec, what: str) -> None:
     """One line when ``art`` was trained on another version of the robot than ``spec`` (an LLC
     carried over to a corrected robot: its observation and action layouts must still match)."""
-    theirs = str(art.manifest["robot"].get("hash"))
-    if theirs != robot_hash(spec, art.kind):
+    note_robot_version(console, f"{what} {art.id}", art.manifest["robot"].get("hash"), spec, art.kind)
+
+
+def note_robot_version(console: Console, what: str, theirs: object, spec: RobotSpec, kind: str) -> None:
+    """:func:`note_other_robot` for a spec hash ``theirs`` (a manifest's or a partial run's)."""
+    ours = robot_hash(spec, kind)
+    if str(theirs) != ours:
         console.print(
-            f"{what} {art.id}: trained on another version of the robot (spec hash {theirs[:12]}, now "
-            f"{robot_hash(spec, art.kind)[:12]}); used on this one, whose observation and action layouts it must share"
+            f"{what}: trained on another version of the robot (spec hash {str(theirs)[:12]}, now "
+            f"{ours[:12]}); used on this one, whose observation and action layouts it must share"
         )
 
 
@@ -125,7 +130,9 @@ class StageRun:
             raise PakeError(f"{self.kind} {self.id}: its inputs are known by id only; it cannot be built")
         fresh = self.opts.force if fresh is None else fresh
         self.builder = self.store.begin(self.kind, self.id, fresh=fresh)
-        self.builder.describe(self.config_dict, {k: a.id for k, a in self.inputs.items()})
+        self.builder.describe(
+            self.config_dict, {k: a.id for k, a in self.inputs.items()}, robot_record(self.spec, self.kind)
+        )
         # The log ships with the artifact: the partial directory relative to the artifact root.
         self.log(f"{self.kind} {self.id}: building in {self.builder.dir.relative_to(self.store.root)}")
         return self.builder

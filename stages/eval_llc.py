@@ -30,7 +30,7 @@ from pake.rl.callbacks import CHECKPOINT_DIR, load_checkpoint_state
 from pake.rl.frozen import FrozenPolicy
 from pake.robot import load_spec
 from pake.workers import worker_pool
-from stages.common import note_other_robot
+from stages.common import note_other_robot, note_robot_version
 
 ERRORS = ERROR_NAMES
 UNITS = {
@@ -98,6 +98,8 @@ def _policy(llc_ref: str, store: ArtifactStore, spec, console) -> tuple[str, Pat
         if state is None:
             raise PakeError(f"--llc {llc_ref}: a partial llc run with no checkpoint yet")
         console.print(f"llc {run.id}: the partial run's checkpoint at {int(state['num_timesteps']):,} env steps")
+        if run.robot is not None:  # a run described before the robot was recorded: not known
+            note_robot_version(console, f"llc {run.id}", run.robot.get("hash"), spec, "llc")
         return run.id, run.path / CHECKPOINT_DIR, run.config, int(state["num_timesteps"])
     llc = store.load(llc_ref, "llc")
     note_other_robot(console, llc, spec, "llc")

@@ -297,10 +297,15 @@ def test_eval_llc_evaluates_a_partial_runs_checkpoint_under_its_config(tmp_path,
     partial = interrupted_run(tmp_path, monkeypatch)
     run = json.loads((partial / "run.json").read_text())
     assert run["kind"] == "llc" and partial.name.endswith(run["id"]) and run["config"]["env"]["episode_s"] == 0.5
-    store, quiet = ArtifactStore(tmp_path), Console(file=io.StringIO())
+    store, quiet = ArtifactStore(tmp_path), Console(file=io.StringIO(), width=300)
     cfg = LLCEvalConfig(episodes=2, workers=1, out_dir=tmp_path / "e")
     res = evaluate_llc(str(partial), store, str(SPEC.path), cfg, quiet)
     assert res["llc"] == run["id"] and res["partial_run_steps"] == 128 and res["episode_s"] == 0.5
+    assert run["robot"]["hash"] == SPEC.hash and "another version" not in quiet.file.getvalue()
+    # A partial run of another version of the robot is evaluated on this one with one line saying so.
+    (partial / "run.json").write_text(json.dumps({**run, "robot": {**run["robot"], "hash": "0" * 64}}))
+    evaluate_llc(str(partial), store, str(SPEC.path), replace(cfg, out_dir=tmp_path / "e2"), quiet)
+    assert "trained on another version of the robot (spec hash 000000000000" in quiet.file.getvalue()
     (partial / "run.json").write_text(json.dumps({**run, "kind": "hlc"}))
     with pytest.raises(PakeError, match=r"--llc .*: a partial hlc run, expected llc"):
         evaluate_llc(str(partial), store, str(SPEC.path), cfg, quiet)

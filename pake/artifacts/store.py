@@ -411,6 +411,7 @@ class PartialRun:
     kind: str
     id: str
     config: dict
+    robot: dict | None = None  # the robot it trains on (robot_record); None: a run described before it was recorded
 
 
 def read_partial_run(path: Path, kind: str, flag: str) -> PartialRun:
@@ -418,12 +419,12 @@ def read_partial_run(path: Path, kind: str, flag: str) -> PartialRun:
     in one line naming ``flag`` unless it describes a build of ``kind``."""
     try:
         run = json.loads((Path(path) / PARTIAL_RUN).read_text())
-        found, art_id, config = run["kind"], run["id"], run["config"]
+        found, art_id, config, robot = run["kind"], run["id"], run["config"], run.get("robot")
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise PakeError(f"{flag} {path}: not a readable partial run ({PARTIAL_RUN}: {exc})") from None
     if found != kind or not isinstance(config, dict):
         raise PakeError(f"{flag} {path}: a partial {found} run, expected {kind}")
-    return PartialRun(Path(path), kind, str(art_id), config)
+    return PartialRun(Path(path), kind, str(art_id), config, robot if isinstance(robot, dict) else None)
 
 
 class ArtifactBuilder:
@@ -432,9 +433,12 @@ class ArtifactBuilder:
     def __init__(self, store: ArtifactStore, kind: str, art_id: str, tmp: Path):
         self.store, self.kind, self.id, self.dir = store, kind, art_id, tmp
 
-    def describe(self, config: dict, input_ids: dict[str, str]) -> None:
-        """Write :data:`PARTIAL_RUN`: what this partial directory builds, before any of it is built."""
+    def describe(self, config: dict, input_ids: dict[str, str], robot: dict | None = None) -> None:
+        """Write :data:`PARTIAL_RUN`: what this partial directory builds (and on which robot, as
+        its manifest will record it), before any of it is built."""
         run = {"kind": self.kind, "id": self.id, "config": config, "inputs": input_ids}
+        if robot is not None:
+            run["robot"] = robot
         write_atomic(self.dir / PARTIAL_RUN, json.dumps(run, indent=2, default=str) + "\n")
 
     def commit(
