@@ -433,12 +433,10 @@ class ArtifactBuilder:
     def __init__(self, store: ArtifactStore, kind: str, art_id: str, tmp: Path):
         self.store, self.kind, self.id, self.dir = store, kind, art_id, tmp
 
-    def describe(self, config: dict, input_ids: dict[str, str], robot: dict | None = None) -> None:
+    def describe(self, config: dict, input_ids: dict[str, str], robot: dict) -> None:
         """Write :data:`PARTIAL_RUN`: what this partial directory builds (and on which robot, as
         its manifest will record it), before any of it is built."""
-        run = {"kind": self.kind, "id": self.id, "config": config, "inputs": input_ids}
-        if robot is not None:
-            run["robot"] = robot
+        run = {"kind": self.kind, "id": self.id, "config": config, "inputs": input_ids, "robot": robot}
         write_atomic(self.dir / PARTIAL_RUN, json.dumps(run, indent=2, default=str) + "\n")
 
     def commit(
