@@ -68,17 +68,20 @@ llc: $(STAMPS)/llc
 $(STAMPS)/llc: $(BIN)/.installed $(ROBOT) $(CORE)
 	$(PAKE) train-llc $(TRAIN) --resume --stamp "$@"
 
-# PAKE's HLC, trained on the LLC the (−)HLC run fine-tuned at z = 0 (--ablation; docs/hlc.md).
+# PAKE's HLC, trained on the LLC the (−)HLC run fine-tuned at z = 0 (--ablation), keeping the
+# best of z = 0 and each phase's HLC on VALIDATION held-out episodes (docs/hlc.md).
 STAGE3 = --knf "$$(cat "$(STAMP_DIR)/knf")" --llc "$$(cat "$(STAMP_DIR)/llc")"
+# Validation episodes per candidate: 100 (≈ 1 min each on 2 cores), a handful at the smoke profile.
+VALIDATION ?= $(if $(filter smoke,$(PROFILE)),4,100)
+HLC3 = $(STAGE3) --ablation "$$(cat "$(STAMP_DIR)/ablation")" --set validation_episodes=$(VALIDATION)
 hlc: $(STAMPS)/hlc
 $(STAMPS)/hlc: $(STAMPS)/ablation $(CORE)
-	$(PAKE) train-hlc $(TRAIN) $(STAGE3) --ablation "$$(cat "$(STAMP_DIR)/ablation")" --resume --stamp "$@"
+	$(PAKE) train-hlc $(TRAIN) $(HLC3) --resume --stamp "$@"
 
 # HLC-small: the same stage 3 with the smaller HLC network (docs/hlc.md).
 hlc-small: $(STAMPS)/hlc-small
 $(STAMPS)/hlc-small: $(STAMPS)/ablation $(CORE)
-	$(PAKE) train-hlc $(TRAIN) $(STAGE3) --ablation "$$(cat "$(STAMP_DIR)/ablation")" --set size=small --resume \
-		--stamp "$@"
+	$(PAKE) train-hlc $(TRAIN) $(HLC3) --set size=small --resume --stamp "$@"
 
 # The (−)HLC ablation: stage 3 without an HLC, the LLC fine-tuned at z = 0 for PAKE's LLC budget.
 ablation: $(STAMPS)/ablation

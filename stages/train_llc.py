@@ -88,7 +88,8 @@ PROFILES = {
 # at its default (λ_c stays at 1). Those four legs ran on pybullet_data's 2020 Aliengo; leg 5
 # continues the 32 M LLC on Unitree's current Aliengo (heavier trunk, rotors, rated joints,
 # configured friction, arm–body contact) with three episodes in four reaching over the whole arm
-# range, where the 32 M LLC fell most.
+# range, where the 32 M LLC fell most. Leg 6 continues leg 5 with a state estimator in the
+# actor's input and moving arm references in half of the episodes (docs/llc.md#leg-6-the-state-estimator-and-moving-references).
 # Leg 4 of the 2020 robot (its evaluations: docs/llc.md#results).
 PREVIOUS_ROBOT_LLC = "local-fbc6e7c82c"
 LEGS: dict[str, list[dict]] = {
@@ -100,6 +101,13 @@ LEGS: dict[str, list[dict]] = {
             "init": PREVIOUS_ROBOT_LLC,
             "ppo.total_timesteps": 40_000_000,
             "env.commands.arm_uniform_prob": 0.75,
+            "ppo.overlap": True,
+        },
+        {
+            "ppo.total_timesteps": 50_000_000,
+            "env.commands.arm_uniform_prob": 0.75,
+            "env.commands.moving_prob": 0.5,
+            "ppo.estimator": [128, 64],
             "ppo.overlap": True,
         },
     ],

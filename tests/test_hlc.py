@@ -144,6 +144,13 @@ def test_episode_specs_are_one_per_seed_and_shared_by_methods():
     )
     other = evaluate.episode_specs(evaluate.EvaluateConfig(episodes=5, seed=4), SPEC, env)
     assert not np.array_equal(a[0]["target"], other[0]["target"])
+    # A shorter report's episodes are the first of a longer one's, for both kinds of target.
+    for targets in ("fixed", "bezier"):
+        short = evaluate.episode_specs(evaluate.EvaluateConfig(episodes=5, seed=3, targets=targets), SPEC, env)
+        long = evaluate.episode_specs(evaluate.EvaluateConfig(episodes=8, seed=3, targets=targets), SPEC, env)
+        for x, y in zip(short, long):
+            assert np.array_equal(x["target"], y["target"]) and np.array_equal(x["velocity"], y["velocity"])
+            assert np.allclose(x["trajectory"].pose(3.0), y["trajectory"].pose(3.0))
     # The target is fixed over the episode.
     traj = a[0]["trajectory"]
     assert np.allclose(traj.pose(0.0), traj.pose(cfg.episode_s / 2)) and np.allclose(traj.pose(0.0), a[0]["target"])

@@ -535,19 +535,20 @@ def test_a_leg_naming_its_init_starts_from_that_llc_and_skips_the_legs_before(sm
 
 
 def test_the_local_profiles_last_leg_is_shipped_or_continues_a_shipped_llc(tmp_path):
-    """`make all` on a fresh clone finds the local LLC by id: either `pretrained/llc-local` is the
-    local profile's last leg (every leg's settings, booleans included, resolve), or that leg
-    continues an LLC that is shipped (leg 5 starts from the previous robot's 32 M LLC)."""
+    """`make all` on a fresh clone finds the local LLC by id: either a shipped LLC is the local
+    profile's last leg (every leg's settings, booleans and lists included, resolve), or that leg
+    continues an LLC that is shipped."""
     _, stages, inits = train_llc.profile_legs(StageOptions(profile="local", artifacts_dir=tmp_path))
     last = stages[-1].config
     assert last.ppo.overlap and last.env.commands.arm_uniform_prob == 0.75
+    assert tuple(last.ppo.estimator) == (128, 64) and last.env.commands.moving_prob == 0.5
     shipped = {}
     for m in (REPO / "artifacts" / "pretrained").glob("*/manifest.json"):
         head = json.loads(m.read_text())
         shipped[head["id"]] = head
     if stages[-1].id not in shipped:
-        assert inits[-1] == train_llc.PREVIOUS_ROBOT_LLC and inits[-1] in shipped
-        assert stages[-1].inputs == {} and stages[-1].id != inits[-1]
+        source = inits[-1] or stages[-2].id
+        assert source in shipped and stages[-1].id != source
 
 
 def test_init_from_continues_a_finished_llc(smoke_llc, tmp_path):

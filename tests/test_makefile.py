@@ -68,6 +68,8 @@ def test_make_all_with_a_space_in_the_artifacts_path(tmp_path):
     for hlc in calls[4:6]:
         assert hlc[hlc.index("--ablation") + 1] == "smoke-0123456789"
     assert [a for c in calls[4:6] for a in c if a.startswith("size=")] == ["size=small"]
+    # PAKE and HLC-small keep the best of z = 0 and their phases; the (−)HLC has nothing to select
+    assert [a for c in calls[3:6] for a in c if a.startswith("validation_episodes=")] == ["validation_episodes=4"] * 2
     methods = [calls[7][i + 1] for i, a in enumerate(calls[7]) if a == "--method"]
     assert methods == [f"{m}=smoke-0123456789" for m in ("PAKE", "HLC-small", "(-)HLC", "VBC", "Umi-on-Legs")]
     for stage in ("dataset", "knf", "llc", "hlc", "hlc-small", "ablation", "umi", "report", "case-study"):

@@ -30,6 +30,7 @@ EPISODE_S = 6.0
 SETTLE_S = 2.0
 LOCKSTEP = 16  # episodes a worker steps together (batched KNF decodes and inference)
 TARGETS = ("fixed", "bezier")  # Table I's fixed EE targets (Sec. IV-B), or training's moving ones (Sec. III-D)
+VELOCITY_STREAM = 1  # episode i's velocity command draws from (seed, i, 1); its Bézier curve from (seed, i)
 
 
 class EpisodeSettings(Protocol):
@@ -55,7 +56,9 @@ def with_timing(env: HLCEnvConfig, timing: EpisodeSettings) -> HLCEnvConfig:
 
 
 def episode_specs(cfg: EpisodeSettings, spec: RobotSpec, env: HLCEnvConfig) -> list[dict]:
-    """The targets and commands of every episode: a pure function of the seed (shared by methods)."""
+    """The targets and commands of every episode: a pure function of the seed (shared by methods).
+    Episode i is the same whatever the episode count, so a 200-episode report holds the first 200
+    episodes of a 500-episode one: targets fill row by row, commands and curves draw per episode."""
     rng = np.random.default_rng(cfg.seed)
     chain = PartialChain.from_spec(spec)
     refs = uniform_references(spec, rng, cfg.episodes)
@@ -74,7 +77,7 @@ def episode_specs(cfg: EpisodeSettings, spec: RobotSpec, env: HLCEnvConfig) -> l
                 "index": i,
                 "seed": cfg.seed * 1_000_003 + i,
                 "target": target,
-                "velocity": sample_velocity(rng, env.llc),
+                "velocity": sample_velocity(np.random.default_rng((cfg.seed, i, VELOCITY_STREAM)), env.llc),
                 "trajectory": traj,
             }
         )
