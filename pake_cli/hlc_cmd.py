@@ -1,8 +1,9 @@
-"""HLC commands: ``pake train-hlc`` and ``pake evaluate``."""
+"""HLC commands: ``pake train-hlc``, ``pake evaluate`` and ``pake latent-headroom``."""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
@@ -111,6 +112,49 @@ def evaluate_system(
     else:
         out.print((art.path / "table_i.md").read_text(), markup=False)
         out.print(f"report: {art.path / 'report.md'}", soft_wrap=True)
+
+
+@app.command("latent-headroom")
+def latent_headroom(
+    hlc: Annotated[
+        str, typer.Option("--hlc", help="hlc artifact id or path: its fine-tuned LLC runs (a (-)HLC's or PAKE's).")
+    ],
+    episodes: Annotated[int, typer.Option(help="Episodes per run (Table I's protocol).")] = 100,
+    seed: Annotated[
+        Optional[int],
+        typer.Option("--seed", help="Seed of the episodes and the latents [default: 7, stage 3's validation seed]."),
+    ] = None,
+    latents: Annotated[int, typer.Option("--latents", "-k", help="Constant latents per group (K).")] = 3,
+    std: Annotated[float, typer.Option(help="Std of the K latents, per coordinate (the HLC's range is ±0.7).")] = 0.3,
+    control_std: Annotated[
+        float, typer.Option(help="Std of the K control latents: they only perturb the episodes.")
+    ] = 1e-3,
+    workers: Annotated[int, typer.Option("--workers", "-j", help="Worker processes.")] = 2,
+    artifacts_dir: o.ArtifactsDir = None,
+    out_dir: Annotated[
+        Optional[Path],
+        typer.Option("--out", help="Output folder [default: <artifacts>/reports/latent-headroom-<id>]."),
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON on stdout.")] = False,
+) -> None:
+    """How much choosing the latent per target could gain over z = 0 on an hlc artifact's LLC.
+
+    Runs the system at z = 0, at K constant latents of std --std and at K control latents of std
+    --control-std, all on the same episodes, and keeps per episode the best run of each group (no
+    fall first, then the least position error). The control's pick gains from chance alone; the
+    gap between the two picks is the room an HLC has (docs/hlc.md). (2K + 1) runs of --episodes.
+    """
+    from pake_cli.app import err
+    from stages.latent_headroom import HeadroomSettings, markdown, run
+
+    cfg = HeadroomSettings(episodes=episodes, latents=latents, std=std, control_std=control_std, workers=workers,
+                           out_dir=out_dir, **({} if seed is None else {"seed": seed}))  # fmt: skip
+    res = run(hlc, o.artifacts_root(artifacts_dir), cfg, lambda line: err.print(line, soft_wrap=True))
+    if as_json:
+        print(json.dumps(res))
+    else:
+        out.print(markdown(res), markup=False)
+        out.print(f"written: {res['outputs']['md']}", soft_wrap=True)
 
 
 @bench_app.command("hlc")

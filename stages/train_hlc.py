@@ -67,7 +67,6 @@ SIZES = {"large": ((256, 128), (512, 256, 128)), "small": ((128, 64), (256, 128,
 STATE_FILE = "phase_state.json"
 CANDIDATES_DIR = "candidates"  # the best validated candidate so far (its hlc/ and llc/)
 HLC_LOG_STD_INIT = -2.0
-VALIDATION_SEED = 7  # neither Table I's seed (0) nor eval-llc's (1)
 
 
 @dataclass
@@ -85,7 +84,7 @@ class HLCTrainConfig:
     # Validation episodes per candidate HLC (z = 0 and each phase's; pake/hlc/selection.py):
     # the artifact keeps the best. 0 keeps the last HLC, PPO's result.
     validation_episodes: int = added_field(0)
-    validation_seed: int = added_field(VALIDATION_SEED)
+    validation_seed: int = added_field(selection.VALIDATION_SEED)
     # The validation episodes' clock: Table I's (6 s, scored after 2 s); shorter at the smoke profile.
     validation_episode_s: float = added_field(EPISODE_S)
     validation_settle_s: float = added_field(SETTLE_S)
@@ -105,7 +104,7 @@ class HLCTrainConfig:
             raise PakeError(f"hlc_steps={self.hlc_steps}, llc_steps={self.llc_steps}: expected ≥ 1 and ≥ 0")
         if self.validation_episodes < 0:
             raise PakeError(f"validation_episodes={self.validation_episodes}: expected ≥ 0 (0: keep the last HLC)")
-        if self.validation_seed != VALIDATION_SEED and not self.validation_episodes:
+        if self.validation_seed != selection.VALIDATION_SEED and not self.validation_episodes:
             raise PakeError(f"validation_seed={self.validation_seed} with validation_episodes=0: nothing is validated")
         ranges.positive("validation_episode_s", self.validation_episode_s)
         ranges.between("validation_settle_s", self.validation_settle_s, 0.0, self.validation_episode_s, high_open=True)

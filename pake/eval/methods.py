@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
+
 from pake.hlc.env import HLCEnvConfig, SystemEnv
 from pake.rl.frozen import FrozenPolicy
 from pake.robot import RobotSpec
@@ -31,6 +33,8 @@ class MethodInputs:
     artifact: Path  # the method's own artifact directory (of kind Method.kind)
     knf_ref: str | None = None  # the KNF artifact's path, where Method.knf is not "none"
     artifacts_dir: str | None = None  # the artifact root the KNF is loaded from
+    # The constant latent the z = 0 methods decode at instead of 0 (pake latent-headroom); None: 0.
+    latent: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -74,7 +78,17 @@ def _pretrained_at_zero(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
 
 
 def _at_zero(inp: MethodInputs, llc: FrozenPolicy, num_envs: int) -> SystemEnv:
-    return SystemEnv(inp.spec, inp.env, _knf(inp), llc_policy=llc, hlc_policy=None, learner=None, num_envs=num_envs)
+    fixed = None if inp.latent is None else np.asarray(inp.latent)
+    return SystemEnv(
+        inp.spec,
+        inp.env,
+        _knf(inp),
+        llc_policy=llc,
+        hlc_policy=None,
+        learner=None,
+        num_envs=num_envs,
+        fixed_latent=fixed,
+    )
 
 
 def _vbc(inp: MethodInputs, num_envs: int = 1):

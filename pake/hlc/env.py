@@ -99,7 +99,10 @@ class SystemEnv(gym.Env):
         hlc_policy=None,
         learner: Literal["hlc", "llc"] | None = "hlc",
         num_envs: int = 1,
+        fixed_latent: np.ndarray | None = None,
     ):
+        """``fixed_latent``: the z decoded when no HLC chooses one (``hlc_policy`` None and the LLC
+        learning or frozen): 0 by default, the (−)HLC; another constant for ``pake latent-headroom``."""
         if learner != "llc" and llc_policy is None:
             raise ValueError("a frozen LLC policy is needed unless the LLC is the learner")
         if cfg.decimation < 1:
@@ -125,6 +128,9 @@ class SystemEnv(gym.Env):
         self.ref_applied = np.zeros((n, spec.ref_dim))  # acting in the last LLC step
         self.has_applied = np.zeros(n, dtype=bool)  # no smoothness penalty on an episode's first step
         self.z = np.zeros((n, self.latent_dim))
+        self.fixed_latent = np.zeros(self.latent_dim) if fixed_latent is None else np.asarray(fixed_latent, float)
+        if self.fixed_latent.shape != (self.latent_dim,):
+            raise ValueError(f"fixed_latent of shape {self.fixed_latent.shape}: expected ({self.latent_dim},)")
         # The inputs of each env's last decode as the decoder sees them (float32; NaN: none yet,
         # never equal to an input), and its output.
         self._decoded_z = np.full((n, self.latent_dim), np.nan, np.float32)
@@ -236,11 +242,11 @@ class SystemEnv(gym.Env):
 
     def _choose_latents(self, rows: np.ndarray, obs: dict[str, np.ndarray]) -> None:
         """The frozen HLC re-chooses z for these envs from the batch's observations ``obs`` (one
-        batched inference); none: z = 0."""
+        batched inference); none: z = ``fixed_latent`` (0 unless given)."""
         if len(rows) == 0:
             return
         if self.hlc_policy is None:
-            self.z[rows] = 0.0
+            self.z[rows] = self.fixed_latent
             return
         self.z[rows] = self.latent(self.hlc_policy({k: v[rows] for k, v in obs.items()}))
 

@@ -23,6 +23,7 @@ from pake.hlc.env import HLCEnvConfig
 from pake.robot import RobotSpec
 
 START = "z=0"  # the candidate before any HLC training
+VALIDATION_SEED = 7  # neither Table I's seed (0) nor eval-llc's (1)
 
 
 @dataclasses.dataclass(frozen=True)
