@@ -4,7 +4,7 @@
 #
 #   make all                  # whole pipeline at PROFILE=local (creates .venv on first use)
 #   make all PROFILE=smoke    # minutes; what CI runs
-#   make all EPISODES=500     # a report of its own at 500 episodes per method (≈ 21 min on 2 cores)
+#   make all EPISODES=500     # a report of its own at 500 episodes per method (≈ 20 min on 2 cores)
 #   make reproduce            # every stage retrained from scratch (artifacts/reproduce), nothing shipped used
 #   make test                 # unit and integration tests (slow ones excluded)
 #   make lint                 # ruff (style, imports, complexity ≤ 15), formatting, mypy on pake/
