@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from pake.artifacts import ArtifactStore
+from pake.artifacts import ArtifactStore, code_version
 from pake.config import check_seed, from_dict
 from pake.errors import PakeError
 from pake.eval.episodes import LOCKSTEP, episode_specs, run_episodes, with_timing
@@ -78,7 +78,8 @@ def run(hlc_ref: str, artifacts_dir: Path, cfg: HeadroomSettings, echo: Callable
 
     zero, _ = scored(None)
     echo(f"z = 0: {_line(zero)}")
-    summary: dict = {"hlc": art.id, "settings": _settings(cfg), "z0": zero, "groups": {}}
+    summary: dict = {"hlc": art.id, "knf": knf.id, "code_version": code_version(), "settings": _settings(cfg)}
+    summary.update(z0=zero, groups={})
     dim = _latent_dim(knf.path, store, spec)
     for g, (name, std) in enumerate(zip(GROUPS, (cfg.std, cfg.control_std))):
         latents = draw_latents(cfg.seed, g, cfg.latents, std, dim, env.latent_scale)

@@ -46,7 +46,8 @@ def test_a_zero_latent_reproduces_z0_and_another_moves_the_episodes(smoke_stack,
     control, latents = res["groups"]["control"], res["groups"]["latents"]
     assert control["alone"][0] == res["z0"]  # std 1e-12: z = 0 to the decoder's float32
     assert latents["alone"][0] != res["z0"]
-    assert json.loads((tmp_path / "out" / "latent_headroom.json").read_text())["z0"] == res["z0"]
+    written = json.loads((tmp_path / "out" / "latent_headroom.json").read_text())
+    assert written["z0"] == res["z0"] and written["hlc"] == smoke_stack.hlc.id and written["code_version"]
     md = (tmp_path / "out" / "latent_headroom.md").read_text()
     assert "best of 1 per episode" in md and len(lines) == 3
     with pytest.raises(PakeError, match="--latents 0: expected at least 1"):
