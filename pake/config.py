@@ -15,6 +15,7 @@ Values are checked by range before any work starts: a nested config class checks
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import tomllib
 import types
@@ -189,8 +190,18 @@ ADDED = "pake_added"  # field metadata key set by added_field
 
 
 def added_field(default: Any) -> Any:
-    """A config field added after artifacts were built; its default is the old behaviour."""
+    """A config field added after artifacts were built; its default is the old behaviour. A
+    nested config's default is copied into each instance."""
+    if dataclasses.is_dataclass(default):
+        return dataclasses.field(default_factory=lambda: copy.deepcopy(default), metadata={ADDED: True})
     return dataclasses.field(default=default, metadata={ADDED: True})
+
+
+def field_default(f: dataclasses.Field) -> Any:
+    """A field's default value, made by its factory where it has one."""
+    if f.default is dataclasses.MISSING and f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return f.default
 
 
 def to_dict(cfg: Any) -> dict:
@@ -203,7 +214,7 @@ def id_dict(cfg: Any) -> dict:
     full, out = to_dict(cfg), {}
     for f in dataclasses.fields(cfg):
         value = getattr(cfg, f.name)
-        if f.metadata.get(ADDED) and value == f.default:
+        if f.metadata.get(ADDED) and value == field_default(f):
             continue
         out[f.name] = id_dict(value) if dataclasses.is_dataclass(value) else full[f.name]
     return out

@@ -51,6 +51,7 @@ from pake.errors import PakeError
 from pake.eval.episodes import EPISODE_S, SETTLE_S
 from pake.hlc import selection
 from pake.hlc.env import HLCEnvConfig, SystemEnv
+from pake.hlc.latent_search import LatentSearch
 from pake.llc.env import LLCEnvConfig
 from pake.rl.callbacks import CHECKPOINT_DIR, curve_rows, load_checkpoint_state, truncate_curve
 from pake.rl.frozen import FrozenPolicy
@@ -81,6 +82,9 @@ class HLCTrainConfig:
     order: tuple[str, str] = ("llc", "hlc")  # which controller trains first in each phase
     # (−)HLC: stage 3 with no HLC, the LLC fine-tuned at z = 0 for the same budget (Sec. IV-B).
     ablation: bool = added_field(False)
+    # What the (−)HLC run's LLC is fine-tuned at: z = 0 (the paper's ablation) or, not the paper's,
+    # the latent search's z for each EE target (env.latent_search; pake/hlc/latent_search.py).
+    ablation_latent: Literal["zero", "search"] = added_field("zero")
     # Validation episodes per candidate HLC (z = 0 and each phase's; pake/hlc/selection.py):
     # the artifact keeps the best. 0 keeps the last HLC, PPO's result.
     validation_episodes: int = added_field(0)
@@ -110,6 +114,10 @@ class HLCTrainConfig:
         ranges.between("validation_settle_s", self.validation_settle_s, 0.0, self.validation_episode_s, high_open=True)
         if self.ablation and self.validation_episodes:
             raise PakeError("validation_episodes with ablation=true: the (−)HLC run has no HLC to select")
+        if self.ablation_latent != "zero" and not self.ablation:
+            raise PakeError(
+                f"ablation_latent={self.ablation_latent!r} without ablation=true: only the (−)HLC run has no HLC"
+            )
         if self.ablation and self.llc_steps == 0:
             raise PakeError(
                 "llc_steps=0 with ablation=true: the (−)HLC run fine-tunes only the LLC, it would train nothing"
@@ -173,9 +181,11 @@ def make_system_env(
     hlc_dir: str | None,
     learner: str,
     index: int | list[int],
+    search: bool = False,
 ) -> SystemEnv:
     """The system env of vector-env slot ``index``, or one batched system env holding the slots
-    in the list ``index`` (a worker's envs; see pake.rl.vec_env)."""
+    in the list ``index`` (a worker's envs; see pake.rl.vec_env); ``search``: z from the latent
+    search where no HLC chooses it."""
     from pake.knf.decode import Knf
 
     spec = load_spec(robot)
@@ -183,7 +193,12 @@ def make_system_env(
     llc = FrozenPolicy.load(llc_dir) if llc_dir else None
     hlc = FrozenPolicy.load(hlc_dir) if hlc_dir else None
     n = len(index) if isinstance(index, list) else 1
-    return SystemEnv(spec, cfg, knf, llc_policy=llc, hlc_policy=hlc, learner=learner, num_envs=n)
+    latent_search = None
+    if search and hlc is None and learner != "hlc":
+        latent_search = LatentSearch(spec, cfg.latent_search, knf.latent_dim, cfg.latent_scale)
+    return SystemEnv(
+        spec, cfg, knf, llc_policy=llc, hlc_policy=hlc, learner=learner, num_envs=n, latent_search=latent_search
+    )
 
 
 # LLC env settings that define what the pretrained LLC observes and how its actions act.
@@ -408,7 +423,9 @@ def run(
             if not is_optional(name) or (start / name).is_file():  # a shipped (−)HLC may be inference-only
                 shutil.copy2(start / name, llc_dir / name)
     torch.set_num_threads(cfg.hlc_ppo.torch_threads)
-    env_fn = functools.partial(make_system_env, cfg.robot, cfg.env, str(knf_art.path), str(store.root))
+    env_fn = functools.partial(
+        make_system_env, cfg.robot, cfg.env, str(knf_art.path), str(store.root), search=cfg.ablation_latent == "search"
+    )
     summaries: dict[str, dict] = {}
     validate = functools.partial(_validate, cfg, stage, root, state, spec, str(knf_art.path), str(store.root))
     with stage.progress() as progress:

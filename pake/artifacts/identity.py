@@ -21,7 +21,7 @@ import re
 from collections.abc import Iterator
 from typing import Any
 
-from pake.config import ADDED, PROFILES
+from pake.config import ADDED, PROFILES, field_default
 from pake.errors import PakeError
 
 MANIFEST = "manifest.json"
@@ -70,7 +70,7 @@ def without_added_defaults(config: dict, default: Any) -> dict:
     out = {}
     for key, value in config.items():
         f = fields.get(key)
-        if f is not None and f.metadata.get(ADDED) and _json_value(f.default) == _json_value(value):
+        if f is not None and f.metadata.get(ADDED) and _json_value(field_default(f)) == _json_value(value):
             continue
         nested = getattr(default, key, None) if f is not None else None
         is_nested = isinstance(value, dict) and dataclasses.is_dataclass(nested)
@@ -80,7 +80,10 @@ def without_added_defaults(config: dict, default: Any) -> dict:
 
 def _json_value(value: Any) -> Any:
     """``value`` as JSON reads it back (a tuple becomes a list), so that a default compares equal
-    to its recorded form whether or not the record has been through JSON yet."""
+    to its recorded form whether or not the record has been through JSON yet (a nested config
+    as its dict)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        value = dataclasses.asdict(value)
     return json.loads(canonical_json(value))
 
 

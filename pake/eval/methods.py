@@ -18,6 +18,7 @@ from typing import Literal
 import numpy as np
 
 from pake.hlc.env import HLCEnvConfig, SystemEnv
+from pake.hlc.latent_search import LatentSearch
 from pake.rl.frozen import FrozenPolicy
 from pake.robot import RobotSpec
 
@@ -91,6 +92,17 @@ def _at_zero(inp: MethodInputs, llc: FrozenPolicy, num_envs: int) -> SystemEnv:
     )
 
 
+def _latent_search(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
+    """The KNF decoded at the latent search's z for each EE target (the artifact's
+    ``env.latent_search`` settings), the artifact's ``llc/`` tracking."""
+    knf = _knf(inp)
+    search = LatentSearch(inp.spec, inp.env.latent_search, knf.latent_dim, inp.env.latent_scale)
+    llc = FrozenPolicy.load(inp.artifact / "llc")
+    return SystemEnv(
+        inp.spec, inp.env, knf, llc_policy=llc, hlc_policy=None, learner=None, num_envs=num_envs, latent_search=search
+    )
+
+
 def _vbc(inp: MethodInputs, num_envs: int = 1):
     """VBC: the pretrained LLC's legs with the torso at nominal, a DLS IK arm (pake/eval/vbc.py)."""
     from pake.eval.vbc import build_vbc
@@ -143,6 +155,13 @@ METHODS: dict[str, Method] = {
             "hlc",
             _zero_latent,
             _with_hlc,
+        ),
+        Method(
+            "Latent search",
+            "not the paper's: z per EE target, searched for the most nominal decoded torso (pake/hlc/latent_search.py),"
+            " on the artifact's fine-tuned LLC",
+            "hlc",
+            _latent_search,
         ),
         Method(
             "LLC at z=0",

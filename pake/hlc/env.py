@@ -34,6 +34,7 @@ from pake import ranges
 from pake.config import added_field
 from pake.eval.metrics import orientation_error, planar_velocity_error, position_error, yaw_rate_error
 from pake.hlc.bezier import WEIGHT_RANGE, sample_trajectory
+from pake.hlc.latent_search import LatentSearch, LatentSearchConfig, follow
 from pake.hlc.schedule import PoseTrajectory, TrajectorySequence, VelocitySchedule
 from pake.kinematics import PartialChain
 from pake.knf.normalize import POSE_DIM
@@ -60,6 +61,9 @@ class HLCEnvConfig:
     # Decode-time clearance (not the paper's): a decoded reference whose arm is in the body is
     # moved out of it along the EE pose's null space where the pose allows (pake/knf/clearance.py).
     knf_clearance: bool = added_field(False)
+    # How z is chosen where a latent search stands in for the HLC (not the paper's):
+    # pake/hlc/latent_search.py, the "Latent search" method and ablation_latent="search".
+    latent_search: LatentSearchConfig = added_field(LatentSearchConfig())
     bezier_weights: tuple[float, float] = WEIGHT_RANGE
 
     def validate(self, key: str) -> None:
@@ -100,9 +104,12 @@ class SystemEnv(gym.Env):
         learner: Literal["hlc", "llc"] | None = "hlc",
         num_envs: int = 1,
         fixed_latent: np.ndarray | None = None,
+        latent_search: LatentSearch | None = None,
     ):
-        """``fixed_latent``: the z decoded when no HLC chooses one (``hlc_policy`` None and the LLC
-        learning or frozen): 0 by default, the (−)HLC; another constant for ``pake latent-headroom``."""
+        """Without an HLC (``hlc_policy`` None, the LLC learning or frozen), z is
+        ``fixed_latent`` (0 by default: the (−)HLC; another constant for ``pake latent-headroom``)
+        or, given ``latent_search``, the latent it chooses for each env's EE target
+        (pake/hlc/latent_search.py)."""
         if learner != "llc" and llc_policy is None:
             raise ValueError("a frozen LLC policy is needed unless the LLC is the learner")
         if cfg.decimation < 1:
@@ -131,6 +138,13 @@ class SystemEnv(gym.Env):
         self.fixed_latent = np.zeros(self.latent_dim) if fixed_latent is None else np.asarray(fixed_latent, float)
         if self.fixed_latent.shape != (self.latent_dim,):
             raise ValueError(f"fixed_latent of shape {self.fixed_latent.shape}: expected ({self.latent_dim},)")
+        if latent_search is not None and (hlc_policy is not None or learner == "hlc"):
+            raise ValueError(
+                "SystemEnv: a latent search chooses z where no HLC does (hlc_policy None, learner not 'hlc')"
+            )
+        self.latent_search = latent_search
+        self._searched_pose = np.full((n, POSE_DIM), np.nan, np.float32)  # each env's last searched target
+        self._searched_z = np.zeros((n, self.latent_dim))
         # The inputs of each env's last decode as the decoder sees them (float32; NaN: none yet,
         # never equal to an input), and its output.
         self._decoded_z = np.full((n, self.latent_dim), np.nan, np.float32)
@@ -242,13 +256,30 @@ class SystemEnv(gym.Env):
 
     def _choose_latents(self, rows: np.ndarray, obs: dict[str, np.ndarray]) -> None:
         """The frozen HLC re-chooses z for these envs from the batch's observations ``obs`` (one
-        batched inference); none: z = ``fixed_latent`` (0 unless given)."""
+        batched inference); none: the latent search's choice, else z = ``fixed_latent`` (0 unless given)."""
         if len(rows) == 0:
+            return
+        if self.latent_search is not None:
+            dt = self.cfg.decimation * self.cfg.llc.world.control_dt
+            self.z[rows] = follow(self.z[rows], self._searched(rows), dt, self.latent_search.cfg.time_constant)
             return
         if self.hlc_policy is None:
             self.z[rows] = self.fixed_latent
             return
         self.z[rows] = self.latent(self.hlc_policy({k: v[rows] for k, v in obs.items()}))
+
+    def _searched(self, rows: np.ndarray) -> np.ndarray:
+        """The latent search's z for these envs' current EE targets, searched again only where a
+        target moved since the env's last search (a fixed target: once per episode)."""
+        assert self.latent_search is not None
+        # In float32, as the decoder sees them: a fixed target's pose(t) moves in its last bits.
+        poses = np.stack([self.target_pose(j) for j in rows]).astype(np.float32)
+        fresh = ~np.all(self._searched_pose[rows] == poses, axis=-1)
+        if fresh.any():
+            todo = rows[fresh]
+            self._searched_z[todo] = self.latent_search.choose(self.decoder, poses[fresh], self.cfg.knf_clearance)
+            self._searched_pose[todo] = poses[fresh]
+        return self._searched_z[rows]
 
     def reset_env(self, j: int, seed: int | None = None, options: dict | None = None):
         """A new episode in env ``j``; returns env ``j``'s observation and info. Options:
@@ -276,9 +307,8 @@ class SystemEnv(gym.Env):
         self.has_applied[j] = False
         self.err_sum[j], self.err_n[j] = 0.0, 0
         rows = np.array([j])
-        if self.learner == "hlc":
-            self.z[j] = 0.0
-        else:
+        self.z[j] = 0.0  # an HLC's episode, or a latent search's low-pass, starts at z = 0
+        if self.learner != "hlc":
             self._choose_latents(rows, self.llc.observation_batch())
         self._prepare(rows)
         return {k: v[j] for k, v in self.llc.observation_batch().items()}, info

@@ -1,0 +1,97 @@
+"""A latent chosen by search, not by a learned HLC (not the paper's): for each EE target, the
+latent among K fixed draws whose decoded partial reference keeps the torso nearest its nominal
+pose while its FK still reaches the target as well as z = 0's does.
+
+Why: on a fixed LLC the EE error grows with how far the reference's torso is from nominal (on
+stage 3's validation episodes at z = 0, the position error correlates +0.44 with |roll|, +0.30
+with |pitch| and +0.35 with |h − h_nominal|: docs/hlc.md#latent-search). The KNF's latent spans
+the torso's redundancy at a fixed EE pose, so a latent can bring the torso back toward nominal
+without moving the EE target. The search is a pure function of the target: a fixed target keeps
+one latent for its whole episode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pake import ranges
+from pake.config import check_seed
+from pake.eval.metrics import orientation_error
+from pake.kinematics import PartialChain
+from pake.knf.onnx_decoder import Decoder
+from pake.mdp.commands import N_TORSO
+from pake.mdp.frames import quat_wxyz_to_matrix
+from pake.robot import RobotSpec
+
+LATENT_MARGIN = 0.95  # draws stay within ±0.95·λ, inside the range z = λ·tanh(a) reaches (Eq. 1)
+SEARCH_STREAM = 3  # the candidates draw from (seed, 3)
+
+
+@dataclass
+class LatentSearchConfig:
+    candidates: int = 512  # K latents tried per target, z = 0 among them
+    std: float = 0.35  # of each coordinate's N(0, std²) draw, about half of λ = 0.7 (Eq. 1)
+    seed: int = 0
+    # A candidate may reach the target this much worse than z = 0 does (FK of its reference):
+    pos_slack: float = 0.003  # m
+    ori_slack: float = 0.02  # rad
+    # z follows the searched latent through a first-order low-pass of this time constant (0: at
+    # once): the reference then moves smoothly from z = 0's as an episode starts, and a target
+    # that moves (training's Bézier curves) never makes it jump between candidates.
+    time_constant: float = 0.2  # s
+
+    def validate(self, key: str) -> None:
+        check_seed(self.seed, f"{key}.seed={self.seed}")
+        ranges.at_least(f"{key}.candidates", self.candidates, 1)
+        ranges.positive(f"{key}.std", self.std)
+        ranges.non_negative(f"{key}.pos_slack", self.pos_slack)
+        ranges.non_negative(f"{key}.ori_slack", self.ori_slack)
+        ranges.non_negative(f"{key}.time_constant", self.time_constant)
+
+
+def torso_cost(refs: np.ndarray, spec: RobotSpec) -> np.ndarray:
+    """Σ ((x − x_nominal) / half-range)² over the reference's torso (h, roll, pitch): nominal is the
+    spec's base height and level; half-ranges are the partial reference's (robot_description/)."""
+    nominal = np.array([spec.nominal_base_height, 0.0, 0.0])
+    half = (spec.ref_high[:N_TORSO] - spec.ref_low[:N_TORSO]) / 2.0
+    return np.sum(np.square((refs[..., :N_TORSO] - nominal) / half), axis=-1)
+
+
+def follow(z: np.ndarray, target: np.ndarray, dt: float, time_constant: float) -> np.ndarray:
+    """One step of z's low-pass toward ``target``: every latent decodes the same EE pose, so each
+    intermediate z is a reference for the same target."""
+    gain = 1.0 if time_constant <= dt else dt / time_constant
+    return z + gain * (target - z)
+
+
+class LatentSearch:
+    """Chooses z per EE target pose. The candidates are drawn once, so the choice for a target is
+    the same in every env and every episode."""
+
+    def __init__(self, spec: RobotSpec, cfg: LatentSearchConfig, latent_dim: int, latent_scale: float):
+        self.spec, self.cfg = spec, cfg
+        self.chain = PartialChain.from_spec(spec)
+        rng = np.random.default_rng((cfg.seed, SEARCH_STREAM))
+        bound = LATENT_MARGIN * latent_scale
+        cand = np.clip(rng.normal(0.0, cfg.std, (cfg.candidates, latent_dim)), -bound, bound)
+        cand[0] = 0.0  # z = 0, the (−)HLC's latent: the fallback wherever nothing beats it
+        self.candidates = cand.astype(np.float32)
+
+    def choose(self, decoder: Decoder, poses: np.ndarray, clear: bool = False) -> np.ndarray:
+        """(n, 7) EE target poses (x, y, z, qw, qx, qy, qz in H) → (n, latent_dim) latents."""
+        poses = np.asarray(poses, np.float32)
+        n, k = len(poses), len(self.candidates)
+        z = np.tile(self.candidates, (n, 1))
+        refs = decoder(z, np.repeat(poses, k, axis=0), clear).reshape(n, k, -1)
+        with torch.no_grad():
+            fk = self.chain.pose(torch.as_tensor(refs.reshape(n * k, -1), dtype=torch.float64)).numpy()
+        fk = fk.reshape(n, k, -1)
+        target = np.repeat(poses[:, None].astype(np.float64), k, axis=1)
+        pos = np.linalg.norm(fk[..., :3] - target[..., :3], axis=-1)
+        ori = orientation_error(quat_wxyz_to_matrix(fk[..., 3:]), quat_wxyz_to_matrix(target[..., 3:]))
+        holds = (pos <= pos[:, :1] + self.cfg.pos_slack) & (ori <= ori[:, :1] + self.cfg.ori_slack)
+        cost = np.where(holds, torso_cost(refs, self.spec), np.inf)  # z = 0 always holds
+        return self.candidates[np.argmin(cost, axis=1)].astype(np.float64)

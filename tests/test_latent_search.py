@@ -1,0 +1,127 @@
+"""The latent search (pake/hlc/latent_search.py): a latent per EE target for a more nominal torso."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import smoke_opts
+from helpers import copy_inputs
+
+from pake.config import id_dict
+from pake.errors import PakeError
+from pake.hlc.bezier import uniform_references
+from pake.hlc.env import LATENT_SCALE, HLCEnvConfig, SystemEnv
+from pake.hlc.latent_search import LatentSearch, LatentSearchConfig, follow, torso_cost
+from pake.kinematics import PartialChain
+from pake.knf.decode import Knf
+from pake.knf.onnx_decoder import OnnxDecoder
+from pake.rl.frozen import FrozenPolicy
+from pake.robot import DEFAULT_SPEC, load_spec
+from stages import evaluate, train_hlc
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_spec(DEFAULT_SPEC)
+
+
+def test_torso_cost_is_zero_at_nominal_and_one_at_a_half_range(spec):
+    ref = np.concatenate(([spec.nominal_base_height, 0.0, 0.0], spec.nominal_arm))
+    half_roll = (spec.ref_high[1] - spec.ref_low[1]) / 2
+    rolled = ref.copy()
+    rolled[1] = half_roll
+    arm_moved = ref.copy()
+    arm_moved[3:] += 1.0  # the arm joints do not enter it
+    assert torso_cost(np.stack((ref, rolled, arm_moved)), spec) == pytest.approx([0.0, 1.0, 0.0])
+
+
+def _targets(spec, n: int, seed: int) -> np.ndarray:
+    refs = uniform_references(spec, np.random.default_rng(seed), n)
+    with torch.no_grad():
+        return PartialChain.from_spec(spec).pose(torch.as_tensor(refs)).numpy()
+
+
+def test_the_choice_never_costs_more_than_z0_and_reaches_the_target_as_well(smoke_stack, spec):
+    knf = Knf.load(smoke_stack.knf.path, smoke_stack.root, spec)
+    decoder = OnnxDecoder(knf)
+    cfg = LatentSearchConfig(candidates=64)
+    search = LatentSearch(spec, cfg, knf.latent_dim, LATENT_SCALE)
+    assert np.all(search.candidates[0] == 0) and np.abs(search.candidates).max() < LATENT_SCALE
+    poses = _targets(spec, 8, 3)
+    z = search.choose(decoder, poses)
+    assert z.shape == (8, knf.latent_dim)
+    assert np.array_equal(z, LatentSearch(spec, cfg, knf.latent_dim, LATENT_SCALE).choose(decoder, poses))
+    zero = np.zeros_like(z, dtype=np.float32)
+    at_z, at_0 = decoder(z.astype(np.float32), poses), decoder(zero, poses)
+    assert np.all(torso_cost(at_z, spec) <= torso_cost(at_0, spec) + 1e-9)
+    chain = PartialChain.from_spec(spec)
+    with torch.no_grad():
+        fk_z, fk_0 = (chain.pose(torch.as_tensor(r, dtype=torch.float64)).numpy() for r in (at_z, at_0))
+    pos_z, pos_0 = (np.linalg.norm(fk[:, :3] - poses[:, :3], axis=-1) for fk in (fk_z, fk_0))
+    assert np.all(pos_z <= pos_0 + cfg.pos_slack + 1e-6)
+    # With no slack and one candidate (z = 0 alone), the search is the (−)HLC.
+    only_zero = LatentSearch(spec, LatentSearchConfig(candidates=1), knf.latent_dim, LATENT_SCALE)
+    assert np.all(only_zero.choose(decoder, poses) == 0)
+
+
+def test_the_system_env_glides_to_the_searched_latent_and_holds_it(smoke_stack, spec):
+    """A fixed target: z starts at 0 and follows the searched latent through the low-pass, one
+    step per HLC step (every ``decimation`` LLC steps); with no low-pass it is there at once."""
+    knf = Knf.load(smoke_stack.knf.path, smoke_stack.root, spec)
+    llc = FrozenPolicy.load(smoke_stack.hlc.path / "llc")
+    pose = _targets(spec, 1, 5)[0]
+    fixed = type("Fixed", (), {"pose": lambda self, t: pose})()
+    for tau in (0.2, 0.0):
+        cfg = HLCEnvConfig(latent_search=LatentSearchConfig(candidates=32, time_constant=tau))
+        search = LatentSearch(spec, cfg.latent_search, knf.latent_dim, cfg.latent_scale)
+        env = SystemEnv(spec, cfg, knf, llc_policy=llc, learner=None, num_envs=2, latent_search=search)
+        for j in range(2):
+            env.reset_env(j, seed=j, options={"trajectory": fixed, "velocity": np.zeros(3)})
+        want = search.choose(env.decoder, pose[None])[0]
+        assert np.abs(want).max() > 0  # the smoke KNF's search leaves z = 0 for this target
+        gain = 0.1 if tau else 1.0  # HLC step 0.02 s / 0.2 s
+        for k in range(1, 40):
+            assert np.allclose(env.z, want * (1 - (1 - gain) ** k))
+            for _ in range(cfg.decimation):
+                env.step_batch(None)
+        env.close()
+    with pytest.raises(ValueError, match="latent search"):
+        SystemEnv(spec, HLCEnvConfig(), knf, llc_policy=llc, hlc_policy=llc, learner=None, latent_search=search)
+
+
+def test_the_low_pass_reaches_the_searched_latent_smoothly():
+    z, target = np.zeros(3), np.ones(3)
+    steps = [z := follow(z, target, 0.02, 0.2) for _ in range(50)]
+    assert steps[0] == pytest.approx(0.1 * target) and np.all(np.diff(np.stack(steps)[:, 0]) > 0)
+    assert steps[-1] == pytest.approx(target, abs=0.01)  # 1 s = 5 time constants
+    assert np.array_equal(follow(np.zeros(3), target, 0.02, 0.0), target)  # 0: at once
+
+
+def test_the_search_config_keeps_the_ids_of_artifacts_built_before_it():
+    assert "latent_search" not in id_dict(HLCEnvConfig())  # the shipped artifacts keep their ids
+    assert "latent_search" in id_dict(HLCEnvConfig(latent_search=LatentSearchConfig(std=0.2)))
+    assert HLCEnvConfig().latent_search is not HLCEnvConfig().latent_search
+    assert "ablation_latent" not in id_dict(train_hlc.HLCTrainConfig())
+
+
+def test_a_searched_ablation_fine_tunes_its_llc_and_evaluates(smoke_stack, tmp_path):
+    """Stage 3 without an HLC, its LLC fine-tuned at the searched latents, then the report's
+    "Latent search" row on it; the flags are checked first."""
+    root = copy_inputs(smoke_stack, tmp_path, smoke_stack.knf, smoke_stack.llc)
+    with pytest.raises(PakeError, match="ablation_latent='search' without ablation=true"):
+        train_hlc.run(smoke_opts(root, "ablation_latent=search"), smoke_stack.knf.id, smoke_stack.llc.id)
+    with pytest.raises(PakeError, match="env.latent_search.candidates"):
+        train_hlc.run(
+            smoke_opts(root, "ablation=true", "ablation_latent=search", "env.latent_search.candidates=0"),
+            smoke_stack.knf.id,
+            smoke_stack.llc.id,
+        )
+    art = train_hlc.run(
+        smoke_opts(root, "ablation=true", "ablation_latent=search", "env.latent_search.candidates=16"),
+        smoke_stack.knf.id,
+        smoke_stack.llc.id,
+    )
+    assert art.config["ablation_latent"] == "search" and (art.path / "llc").is_dir()
+    report = evaluate.run(smoke_opts(root), method_flags=[f"Latent search={art.id}", f"(-)HLC={art.id}"])
+    assert set(report.metrics["table"]) == {"Latent search", "(-)HLC"}
