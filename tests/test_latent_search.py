@@ -12,7 +12,7 @@ from pake.config import id_dict
 from pake.errors import PakeError
 from pake.hlc.bezier import uniform_references
 from pake.hlc.env import LATENT_SCALE, HLCEnvConfig, SystemEnv
-from pake.hlc.latent_search import LatentSearch, LatentSearchConfig, follow, torso_cost
+from pake.hlc.latent_search import LatentSearch, LatentSearchConfig, follow, moved, torso_cost
 from pake.kinematics import PartialChain
 from pake.knf.decode import Knf
 from pake.knf.onnx_decoder import OnnxDecoder
@@ -34,6 +34,16 @@ def test_torso_cost_is_zero_at_nominal_and_one_at_a_half_range(spec):
     arm_moved = ref.copy()
     arm_moved[3:] += 1.0  # the arm joints do not enter it
     assert torso_cost(np.stack((ref, rolled, arm_moved)), spec) == pytest.approx([0.0, 1.0, 0.0])
+
+
+class FixedTarget:
+    """An EE target that holds one pose."""
+
+    def __init__(self, pose: np.ndarray):
+        self._pose = pose
+
+    def pose(self, t: float) -> np.ndarray:
+        return self._pose
 
 
 def _targets(spec, n: int, seed: int) -> np.ndarray:
@@ -71,7 +81,7 @@ def test_the_system_env_glides_to_the_searched_latent_and_holds_it(smoke_stack, 
     knf = Knf.load(smoke_stack.knf.path, smoke_stack.root, spec)
     llc = FrozenPolicy.load(smoke_stack.hlc.path / "llc")
     pose = _targets(spec, 1, 5)[0]
-    fixed = type("Fixed", (), {"pose": lambda self, t: pose})()
+    fixed = FixedTarget(pose)
     for tau in (0.2, 0.0):
         cfg = HLCEnvConfig(latent_search=LatentSearchConfig(candidates=32, time_constant=tau))
         search = LatentSearch(spec, cfg.latent_search, knf.latent_dim, cfg.latent_scale)
@@ -85,6 +95,11 @@ def test_the_system_env_glides_to_the_searched_latent_and_holds_it(smoke_stack, 
             assert np.allclose(env.z, want * (1 - (1 - gain) ** k))
             for _ in range(cfg.decimation):
                 env.step_batch(None)
+        # A new episode in the slot, at a target 1 cm away: searched afresh, z back to 0 first.
+        near = pose.copy()
+        near[0] += 0.01
+        env.reset_env(0, seed=9, options={"trajectory": FixedTarget(near), "velocity": np.zeros(3)})
+        assert np.allclose(env.z[0], gain * search.choose(env.decoder, near[None])[0])
         env.close()
     with pytest.raises(ValueError, match="latent search"):
         SystemEnv(spec, HLCEnvConfig(), knf, llc_policy=llc, hlc_policy=llc, learner=None, latent_search=search)
@@ -96,6 +111,19 @@ def test_the_low_pass_reaches_the_searched_latent_smoothly():
     assert steps[0] == pytest.approx(0.1 * target) and np.all(np.diff(np.stack(steps)[:, 0]) > 0)
     assert steps[-1] == pytest.approx(target, abs=0.01)  # 1 s = 5 time constants
     assert np.array_equal(follow(np.zeros(3), target, 0.02, 0.0), target)  # 0: at once
+
+
+def test_a_target_is_searched_again_once_it_moved_or_turned_far_enough():
+    last = np.array([[0.5, 0.0, 0.3, 1.0, 0.0, 0.0, 0.0]] * 4)
+    now = last.copy()
+    now[1, 0] += 0.03  # 3 cm
+    half = 0.06 / 2  # a 0.06 rad turn about x
+    now[2, 3:] = [np.cos(half), np.sin(half), 0.0, 0.0]
+    never = np.full((1, 7), np.nan)
+    assert moved(last, now, 0.02, 0.05).tolist() == [False, True, True, False]
+    assert moved(last, now, 0.05, 0.1).tolist() == [False, False, False, False]
+    assert moved(never, now[:1], 0.02, 0.05).tolist() == [True]
+    assert moved(last, now, 0.0, 0.0).tolist() == [False, True, True, False]  # 0: any change
 
 
 def test_the_search_config_keeps_the_ids_of_artifacts_built_before_it():

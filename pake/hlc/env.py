@@ -34,7 +34,7 @@ from pake import ranges
 from pake.config import added_field
 from pake.eval.metrics import orientation_error, planar_velocity_error, position_error, yaw_rate_error
 from pake.hlc.bezier import WEIGHT_RANGE, sample_trajectory
-from pake.hlc.latent_search import LatentSearch, LatentSearchConfig, follow
+from pake.hlc.latent_search import LatentSearch, LatentSearchConfig, follow, moved
 from pake.hlc.schedule import PoseTrajectory, TrajectorySequence, VelocitySchedule
 from pake.kinematics import PartialChain
 from pake.knf.normalize import POSE_DIM
@@ -270,14 +270,15 @@ class SystemEnv(gym.Env):
 
     def _searched(self, rows: np.ndarray) -> np.ndarray:
         """The latent search's z for these envs' current EE targets, searched again only where a
-        target moved since the env's last search (a fixed target: once per episode)."""
-        assert self.latent_search is not None
+        target moved far enough since the env's last search (a fixed target: once per episode)."""
+        search = self.latent_search
+        assert search is not None
         # In float32, as the decoder sees them: a fixed target's pose(t) moves in its last bits.
         poses = np.stack([self.target_pose(j) for j in rows]).astype(np.float32)
-        fresh = ~np.all(self._searched_pose[rows] == poses, axis=-1)
+        fresh = moved(self._searched_pose[rows], poses, search.cfg.research_distance, search.cfg.research_angle)
         if fresh.any():
             todo = rows[fresh]
-            self._searched_z[todo] = self.latent_search.choose(self.decoder, poses[fresh], self.cfg.knf_clearance)
+            self._searched_z[todo] = search.choose(self.decoder, poses[fresh], self.cfg.knf_clearance)
             self._searched_pose[todo] = poses[fresh]
         return self._searched_z[rows]
 
@@ -308,6 +309,7 @@ class SystemEnv(gym.Env):
         self.err_sum[j], self.err_n[j] = 0.0, 0
         rows = np.array([j])
         self.z[j] = 0.0  # an HLC's episode, or a latent search's low-pass, starts at z = 0
+        self._searched_pose[j] = np.nan  # each episode searches its own target: none carried over
         if self.learner != "hlc":
             self._choose_latents(rows, self.llc.observation_batch())
         self._prepare(rows)

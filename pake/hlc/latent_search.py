@@ -42,6 +42,11 @@ class LatentSearchConfig:
     # once): the reference then moves smoothly from z = 0's as an episode starts, and a target
     # that moves (training's Bézier curves) never makes it jump between candidates.
     time_constant: float = 0.2  # s
+    # A moving target is searched again once it has moved this far from where it was last
+    # searched (a search costs K decodes; in between, z holds and the KNF still decodes the
+    # current target). A fixed target is searched once.
+    research_distance: float = 0.02  # m
+    research_angle: float = 0.05  # rad
 
     def validate(self, key: str) -> None:
         check_seed(self.seed, f"{key}.seed={self.seed}")
@@ -50,6 +55,8 @@ class LatentSearchConfig:
         ranges.non_negative(f"{key}.pos_slack", self.pos_slack)
         ranges.non_negative(f"{key}.ori_slack", self.ori_slack)
         ranges.non_negative(f"{key}.time_constant", self.time_constant)
+        ranges.non_negative(f"{key}.research_distance", self.research_distance)
+        ranges.non_negative(f"{key}.research_angle", self.research_angle)
 
 
 def torso_cost(refs: np.ndarray, spec: RobotSpec) -> np.ndarray:
@@ -65,6 +72,15 @@ def follow(z: np.ndarray, target: np.ndarray, dt: float, time_constant: float) -
     intermediate z is a reference for the same target."""
     gain = 1.0 if time_constant <= dt else dt / time_constant
     return z + gain * (target - z)
+
+
+def moved(last: np.ndarray, now: np.ndarray, distance: float, angle: float) -> np.ndarray:
+    """Which of the (n, 7) poses ``now`` moved more than ``distance`` or turned more than
+    ``angle`` from ``last`` (NaN rows: never searched, always moved)."""
+    dist = np.linalg.norm(now[:, :3] - last[:, :3], axis=-1)
+    dot = np.abs(np.sum(now[:, 3:] * last[:, 3:], axis=-1))
+    turn = 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+    return ~(dist <= distance) | ~(turn <= angle)  # NaN compares False: moved
 
 
 class LatentSearch:
