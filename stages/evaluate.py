@@ -268,8 +268,7 @@ def run(
     records: list[dict] = []
     for e in entries:
         stage.log(f"{e.name} ({e.art.kind} {e.art.id}): {cfg.episodes} episodes of {cfg.episode_s:g} s")
-        knf_path = str(e.knf.path) if e.knf else None
-        inp = MethodInputs(spec, e.env, e.art.path, knf_path, str(store.root))
+        inp = MethodInputs(spec, e.env, e.art.path, str(e.knf.path) if e.knf else None, str(store.root))
         records += run_episodes(e.name, inp, episodes, cfg.workers, cfg.lockstep)
     table = build_table(records, cfg.methods, spec, cfg.seed)
     write_outputs(root, records, table, cfg, spec, opts.profile, PROFILES["paper"]["episodes"])

@@ -151,5 +151,7 @@ def test_a_searched_ablation_fine_tunes_its_llc_and_evaluates(smoke_stack, tmp_p
         smoke_stack.llc.id,
     )
     assert art.config["ablation_latent"] == "search" and (art.path / "llc").is_dir()
-    report = evaluate.run(smoke_opts(root), method_flags=[f"Latent search={art.id}", f"(-)HLC={art.id}"])
-    assert set(report.metrics["table"]) == {"Latent search", "(-)HLC"}
+    report = evaluate.run(smoke_opts(root), method_flags=[f"Latent search={art.id}"])
+    assert set(report.metrics["table"]) == {"Latent search"}
+    with pytest.raises(PakeError, match="run it as 'Latent search'"):  # not the faithful (−)HLC row
+        evaluate.run(smoke_opts(root), method_flags=[f"(-)HLC={art.id}"])

@@ -134,7 +134,11 @@ def _small_hlc(config: dict) -> str | None:
 
 
 def _ablation(config: dict) -> str | None:
-    return None if config.get("ablation") else "was trained with an HLC (ablation = false), not the (−)HLC ablation"
+    if not config.get("ablation"):
+        return "was trained with an HLC (ablation = false), not the (−)HLC ablation"
+    if config.get("ablation_latent", "zero") != "zero":
+        return "had its LLC fine-tuned at the latent search's z (ablation_latent = 'search'), not at z = 0; run it as 'Latent search'"
+    return None
 
 
 METHODS: dict[str, Method] = {

@@ -6,8 +6,8 @@ Why: on a fixed LLC the EE error grows with how far the reference's torso is fro
 stage 3's validation episodes at z = 0, the position error correlates +0.44 with |roll|, +0.30
 with |pitch| and +0.35 with |h − h_nominal|: docs/hlc.md#latent-search). The KNF's latent spans
 the torso's redundancy at a fixed EE pose, so a latent can bring the torso back toward nominal
-without moving the EE target. The search is a pure function of the target: a fixed target keeps
-one latent for its whole episode.
+without moving the EE target. The search is a pure function of the target, and z glides to the
+searched latent from 0 (:func:`follow`): a fixed target is searched once per episode.
 """
 
 from __future__ import annotations
