@@ -192,7 +192,7 @@ ADDED = "pake_added"  # field metadata key set by added_field
 def added_field(default: Any) -> Any:
     """A config field added after artifacts were built; its default is the old behaviour. A
     nested config's default is copied into each instance."""
-    if dataclasses.is_dataclass(default):
+    if dataclasses.is_dataclass(default) and not isinstance(default, type):
         return dataclasses.field(default_factory=lambda: copy.deepcopy(default), metadata={ADDED: True})
     return dataclasses.field(default=default, metadata={ADDED: True})
 

@@ -20,7 +20,7 @@ from pake.artifacts import ArtifactStore, code_version
 from pake.config import check_seed, from_dict
 from pake.errors import PakeError
 from pake.eval.episodes import LOCKSTEP, episode_specs, run_episodes, with_timing
-from pake.eval.latent_headroom import best_of, draw_latents
+from pake.eval.latent_headroom import best_of, draw_group
 from pake.eval.methods import MethodInputs
 from pake.hlc.env import HLCEnvConfig
 from pake.hlc.selection import VALIDATION_SEED, ValidationEpisodes, score
@@ -82,7 +82,7 @@ def run(hlc_ref: str, artifacts_dir: Path, cfg: HeadroomSettings, echo: Callable
     summary.update(z0=zero, groups={})
     dim = _latent_dim(knf.path, store, spec)
     for g, (name, std) in enumerate(zip(GROUPS, (cfg.std, cfg.control_std))):
-        latents = draw_latents(cfg.seed, g, cfg.latents, std, dim, env.latent_scale)
+        latents = draw_group(cfg.seed, g, cfg.latents, std, dim, env.latent_scale)
         alone, runs = [], []
         for k, z in enumerate(latents):
             s, records = scored(tuple(float(v) for v in z))

@@ -11,7 +11,9 @@ the HLC trained against the final LLC. ``order`` swaps the two. The artifact hol
 
 ``ablation=true`` is the paper's (−)HLC (Sec. IV-B): stage 3 without an HLC. Only the LLC
 half-phases run, at z = 0, with the same LLC budget PAKE's LLC gets; the artifact holds ``llc/``
-only, and ``pake evaluate`` runs it at z = 0.
+only, and ``pake evaluate`` runs it at z = 0. With ``ablation_latent="search"`` (not the paper's)
+they run at the latent search's z instead (pake/hlc/latent_search.py), and the artifact is
+evaluated as the ``Latent search`` method.
 
 With ``--ablation`` (what ``make hlc`` passes) stage 3 is the (−)HLC run followed by the HLC:
 the LLC that run fine-tuned at z = 0 (the same phases × llc_steps) is frozen and only the HLC
@@ -227,6 +229,10 @@ def check_ablation(cfg: HLCTrainConfig, abl: Artifact, inputs: dict[str, Artifac
     where = f"--ablation {abl.id}"
     if not abl.config.get("ablation"):
         raise PakeError(f"{where}: not a (−)HLC run (trained without ablation=true)")
+    if abl.config.get("ablation_latent", "zero") != "zero":
+        raise PakeError(
+            f"{where}: its LLC was fine-tuned at the latent search's z (ablation_latent=search), not at z = 0"
+        )
     for name, art in inputs.items():
         theirs = abl.manifest.get("inputs", {}).get(name, {}).get("id")
         if theirs != art.id:

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from pake.errors import PakeError
-from pake.eval.latent_headroom import LATENT_MARGIN, best_of, draw_latents
+from pake.eval.latent_headroom import best_of, draw_group
 from pake.hlc.env import LATENT_SCALE
+from pake.hlc.latent_search import LATENT_MARGIN
 from stages import latent_headroom
 from stages.latent_headroom import HeadroomSettings
 
@@ -30,10 +31,10 @@ def test_best_of_prefers_a_run_that_did_not_fall_then_the_least_position_error()
 
 
 def test_latents_are_a_pure_function_of_seed_and_group_inside_the_hlcs_range():
-    z = draw_latents(7, 0, 3, 0.3, 12, LATENT_SCALE)
-    assert z.shape == (3, 12) and np.array_equal(z, draw_latents(7, 0, 3, 0.3, 12, LATENT_SCALE))
-    assert not np.array_equal(z, draw_latents(7, 1, 3, 0.3, 12, LATENT_SCALE))  # each group its own draws
-    wide = draw_latents(7, 0, 50, 5.0, 12, LATENT_SCALE)
+    z = draw_group(7, 0, 3, 0.3, 12, LATENT_SCALE)
+    assert z.shape == (3, 12) and np.array_equal(z, draw_group(7, 0, 3, 0.3, 12, LATENT_SCALE))
+    assert not np.array_equal(z, draw_group(7, 1, 3, 0.3, 12, LATENT_SCALE))  # each group its own draws
+    wide = draw_group(7, 0, 50, 5.0, 12, LATENT_SCALE)
     assert np.abs(wide).max() == pytest.approx(LATENT_MARGIN * LATENT_SCALE)  # clipped, never at ±λ
 
 

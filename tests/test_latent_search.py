@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
 from conftest import smoke_opts
 from helpers import copy_inputs
 
-from pake.config import id_dict
+from pake.artifacts.identity import without_added_defaults
+from pake.config import id_dict, to_dict
 from pake.errors import PakeError
 from pake.hlc.bezier import uniform_references
 from pake.hlc.env import LATENT_SCALE, HLCEnvConfig, SystemEnv
-from pake.hlc.latent_search import LatentSearch, LatentSearchConfig, follow, moved, torso_cost
+from pake.hlc.latent_search import LATENT_MARGIN, LatentSearch, LatentSearchConfig, follow, moved, torso_cost
 from pake.kinematics import PartialChain
 from pake.knf.decode import Knf
 from pake.knf.onnx_decoder import OnnxDecoder
@@ -57,7 +60,8 @@ def test_the_choice_never_costs_more_than_z0_and_reaches_the_target_as_well(smok
     decoder = OnnxDecoder(knf)
     cfg = LatentSearchConfig(candidates=64)
     search = LatentSearch(spec, cfg, knf.latent_dim, LATENT_SCALE)
-    assert np.all(search.candidates[0] == 0) and np.abs(search.candidates).max() < LATENT_SCALE
+    assert np.all(search.candidates[0] == 0)
+    assert np.abs(search.candidates).max() <= LATENT_MARGIN * LATENT_SCALE + 1e-6
     poses = _targets(spec, 8, 3)
     z = search.choose(decoder, poses)
     assert z.shape == (8, knf.latent_dim)
@@ -70,7 +74,7 @@ def test_the_choice_never_costs_more_than_z0_and_reaches_the_target_as_well(smok
         fk_z, fk_0 = (chain.pose(torch.as_tensor(r, dtype=torch.float64)).numpy() for r in (at_z, at_0))
     pos_z, pos_0 = (np.linalg.norm(fk[:, :3] - poses[:, :3], axis=-1) for fk in (fk_z, fk_0))
     assert np.all(pos_z <= pos_0 + cfg.pos_slack + 1e-6)
-    # With no slack and one candidate (z = 0 alone), the search is the (−)HLC.
+    # With one candidate, z = 0 alone, the search is the (−)HLC.
     only_zero = LatentSearch(spec, LatentSearchConfig(candidates=1), knf.latent_dim, LATENT_SCALE)
     assert np.all(only_zero.choose(decoder, poses) == 0)
 
@@ -89,7 +93,7 @@ def test_the_system_env_glides_to_the_searched_latent_and_holds_it(smoke_stack, 
         for j in range(2):
             env.reset_env(j, seed=j, options={"trajectory": fixed, "velocity": np.zeros(3)})
         want = search.choose(env.decoder, pose[None])[0]
-        assert np.abs(want).max() > 0  # the smoke KNF's search leaves z = 0 for this target
+        assert np.abs(want).max() > 0  # the smoke KNF's search moves z off 0 for this target
         gain = 0.1 if tau else 1.0  # HLC step 0.02 s / 0.2 s
         for k in range(1, 40):
             assert np.allclose(env.z, want * (1 - (1 - gain) ** k))
@@ -133,6 +137,20 @@ def test_the_search_config_keeps_the_ids_of_artifacts_built_before_it():
     assert "ablation_latent" not in id_dict(train_hlc.HLCTrainConfig())
 
 
+def test_a_recorded_config_at_the_default_search_verifies_under_the_id_it_had():
+    """A manifest records every field, the search's at its default too; its id was hashed without
+    them, and the verification strips them again (an artifact built before the field existed)."""
+    cfg = train_hlc.HLCTrainConfig()
+    recorded = json.loads(json.dumps(to_dict(cfg)))
+    assert "latent_search" in recorded["env"] and "ablation_latent" in recorded
+    stripped = without_added_defaults(recorded, cfg)
+    assert "latent_search" not in stripped["env"] and "ablation_latent" not in stripped
+    assert stripped == json.loads(json.dumps(id_dict(cfg)))
+    moved_cfg = train_hlc.HLCTrainConfig(env=HLCEnvConfig(latent_search=LatentSearchConfig(std=0.2)))
+    kept = without_added_defaults(json.loads(json.dumps(to_dict(moved_cfg))), cfg)
+    assert kept["env"]["latent_search"]["std"] == 0.2
+
+
 def test_a_searched_ablation_fine_tunes_its_llc_and_evaluates(smoke_stack, tmp_path):
     """Stage 3 without an HLC, its LLC fine-tuned at the searched latents, then the report's
     "Latent search" row on it; the flags are checked first."""
@@ -151,6 +169,8 @@ def test_a_searched_ablation_fine_tunes_its_llc_and_evaluates(smoke_stack, tmp_p
         smoke_stack.llc.id,
     )
     assert art.config["ablation_latent"] == "search" and (art.path / "llc").is_dir()
+    with pytest.raises(PakeError, match="fine-tuned at the latent search's z"):  # PAKE trains on the z = 0 LLC
+        train_hlc.run(smoke_opts(root), smoke_stack.knf.id, smoke_stack.llc.id, ablation_ref=art.id)
     report = evaluate.run(smoke_opts(root), method_flags=[f"Latent search={art.id}"])
     assert set(report.metrics["table"]) == {"Latent search"}
     with pytest.raises(PakeError, match="run it as 'Latent search'"):  # not the faithful (−)HLC row

@@ -13,19 +13,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from pake.hlc.latent_search import draw_latents
 from pake.hlc.selection import score
 
-# Draws are clipped to ±0.95·λ: |z| < λ is the range z = λ·tanh(a) reaches (Eq. 1, Sec. III-D.1).
-LATENT_MARGIN = 0.95
 LATENT_STREAM = 2  # the latents draw from (seed, 2); the episodes from seed (pake/eval/episodes.py)
 
 
-def draw_latents(seed: int, group: int, count: int, std: float, dim: int, latent_scale: float) -> np.ndarray:
+def draw_group(seed: int, group: int, count: int, std: float, dim: int, latent_scale: float) -> np.ndarray:
     """``count`` constant latents of group ``group``, N(0, std²) per coordinate, clipped into the
     HLC's range: a pure function of (seed, group), so each group's draws are its own."""
-    rng = np.random.default_rng((seed, LATENT_STREAM, group))
-    bound = LATENT_MARGIN * latent_scale
-    return np.clip(rng.normal(0.0, std, (count, dim)), -bound, bound)
+    return draw_latents(np.random.default_rng((seed, LATENT_STREAM, group)), count, std, dim, latent_scale)
 
 
 def best_of(runs: list[list[dict]]) -> dict[str, float]:

@@ -137,7 +137,10 @@ def _ablation(config: dict) -> str | None:
     if not config.get("ablation"):
         return "was trained with an HLC (ablation = false), not the (−)HLC ablation"
     if config.get("ablation_latent", "zero") != "zero":
-        return "had its LLC fine-tuned at the latent search's z (ablation_latent = 'search'), not at z = 0; run it as 'Latent search'"
+        return (
+            "had its LLC fine-tuned at the latent search's z (ablation_latent = 'search'), not at z = 0;"
+            " run it as 'Latent search'"
+        )
     return None
 
 

@@ -5,7 +5,7 @@ the KNF decodes (z, current EE target) into a partial reference, whose (h, roll,
 LLC's torso command and whose arm joints become the arm's PD targets; the LLC then acts on the
 legs. The same env trains either side: ``learner="hlc"`` (the LLC is a frozen policy inside) or
 ``learner="llc"`` (fine-tuning, with the HLC frozen inside). Without an HLC policy, z = 0 — the
-paper's (−)HLC ablation.
+paper's (−)HLC ablation — or, given a latent search (pake/hlc/latent_search.py), its z per target.
 
 HLC rate: the HLC chooses z every ``decimation`` LLC steps (default 2: 50 Hz), while the KNF
 decodes (z, target) at the LLC's 100 Hz so the reference follows the moving target. The latent

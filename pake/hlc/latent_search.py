@@ -19,7 +19,7 @@ import torch
 
 from pake import ranges
 from pake.config import check_seed
-from pake.eval.metrics import orientation_error
+from pake.eval.metrics import orientation_error, position_error
 from pake.kinematics import PartialChain
 from pake.knf.onnx_decoder import Decoder
 from pake.mdp.commands import N_TORSO
@@ -27,7 +27,15 @@ from pake.mdp.frames import quat_wxyz_to_matrix
 from pake.robot import RobotSpec
 
 LATENT_MARGIN = 0.95  # draws stay within ±0.95·λ, inside the range z = λ·tanh(a) reaches (Eq. 1)
-SEARCH_STREAM = 3  # the candidates draw from (seed, 3)
+# The candidates draw from the seed under this spawn key: a namespace of its own, apart from the
+# episodes' (seed, i) and (seed, i, 1) streams (pake/eval/episodes.py), whatever the episode count.
+SEARCH_STREAM = 3
+
+
+def draw_latents(rng: np.random.Generator, count: int, std: float, dim: int, latent_scale: float) -> np.ndarray:
+    """``count`` latents, N(0, std²) per coordinate, clipped into the HLC's range (Eq. 1)."""
+    bound = LATENT_MARGIN * latent_scale
+    return np.clip(rng.normal(0.0, std, (count, dim)), -bound, bound)
 
 
 @dataclass
@@ -40,11 +48,13 @@ class LatentSearchConfig:
     ori_slack: float = 0.02  # rad
     # z follows the searched latent through a first-order low-pass of this time constant (0: at
     # once): the reference then moves smoothly from z = 0's as an episode starts, and a target
-    # that moves (training's Bézier curves) never makes it jump between candidates.
+    # that moves (training's Bézier curves) never makes it jump between candidates. 0.2 s is 10
+    # HLC steps: settled well inside Table I's 2 s before scoring.
     time_constant: float = 0.2  # s
     # A moving target is searched again once it has moved this far from where it was last
     # searched (a search costs K decodes; in between, z holds and the KNF still decodes the
-    # current target). A fixed target is searched once.
+    # current target). A fixed target is searched once. At 2 cm / 0.05 rad the search-tuned
+    # (−)HLC run trains at ≈ 300 steps/s, against 59 when searching every HLC step (docs/hlc.md).
     research_distance: float = 0.02  # m
     research_angle: float = 0.05  # rad
 
@@ -68,18 +78,24 @@ def torso_cost(refs: np.ndarray, spec: RobotSpec) -> np.ndarray:
 
 
 def follow(z: np.ndarray, target: np.ndarray, dt: float, time_constant: float) -> np.ndarray:
-    """One step of z's low-pass toward ``target``: every latent decodes the same EE pose, so each
-    intermediate z is a reference for the same target."""
+    """One step of z's low-pass toward ``target`` (forward Euler, gain dt/τ): z moves without
+    jumps. The KNF decodes the same EE target at every z on the way; only the searched latent
+    itself was checked to reach it within the slacks."""
     gain = 1.0 if time_constant <= dt else dt / time_constant
     return z + gain * (target - z)
+
+
+def _errors(poses: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position and orientation errors between (…, 7) poses (x, y, z, qw, qx, qy, qz), in float64."""
+    poses, targets = np.asarray(poses, np.float64), np.asarray(targets, np.float64)
+    pos = position_error(poses[..., :3], targets[..., :3])
+    return pos, orientation_error(quat_wxyz_to_matrix(poses[..., 3:]), quat_wxyz_to_matrix(targets[..., 3:]))
 
 
 def moved(last: np.ndarray, now: np.ndarray, distance: float, angle: float) -> np.ndarray:
     """Which of the (n, 7) poses ``now`` moved more than ``distance`` or turned more than
     ``angle`` from ``last`` (NaN rows: never searched, always moved)."""
-    dist = np.linalg.norm(now[:, :3] - last[:, :3], axis=-1)
-    dot = np.abs(np.sum(now[:, 3:] * last[:, 3:], axis=-1))
-    turn = 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+    dist, turn = _errors(now, last)
     return ~(dist <= distance) | ~(turn <= angle)  # NaN compares False: moved
 
 
@@ -90,9 +106,8 @@ class LatentSearch:
     def __init__(self, spec: RobotSpec, cfg: LatentSearchConfig, latent_dim: int, latent_scale: float):
         self.spec, self.cfg = spec, cfg
         self.chain = PartialChain.from_spec(spec)
-        rng = np.random.default_rng((cfg.seed, SEARCH_STREAM))
-        bound = LATENT_MARGIN * latent_scale
-        cand = np.clip(rng.normal(0.0, cfg.std, (cfg.candidates, latent_dim)), -bound, bound)
+        rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(SEARCH_STREAM,)))
+        cand = draw_latents(rng, cfg.candidates, cfg.std, latent_dim, latent_scale)
         cand[0] = 0.0  # z = 0, the (−)HLC's latent: the fallback wherever nothing beats it
         self.candidates = cand.astype(np.float32)
 
@@ -104,10 +119,7 @@ class LatentSearch:
         refs = decoder(z, np.repeat(poses, k, axis=0), clear).reshape(n, k, -1)
         with torch.no_grad():
             fk = self.chain.pose(torch.as_tensor(refs.reshape(n * k, -1), dtype=torch.float64)).numpy()
-        fk = fk.reshape(n, k, -1)
-        target = np.repeat(poses[:, None].astype(np.float64), k, axis=1)
-        pos = np.linalg.norm(fk[..., :3] - target[..., :3], axis=-1)
-        ori = orientation_error(quat_wxyz_to_matrix(fk[..., 3:]), quat_wxyz_to_matrix(target[..., 3:]))
+        pos, ori = _errors(fk.reshape(n, k, -1), np.repeat(poses[:, None], k, axis=1))
         holds = (pos <= pos[:, :1] + self.cfg.pos_slack) & (ori <= ori[:, :1] + self.cfg.ori_slack)
         cost = np.where(holds, torso_cost(refs, self.spec), np.inf)  # z = 0 always holds
         return self.candidates[np.argmin(cost, axis=1)].astype(np.float64)
