@@ -195,9 +195,8 @@ def make_system_env(
     llc = FrozenPolicy.load(llc_dir) if llc_dir else None
     hlc = FrozenPolicy.load(hlc_dir) if hlc_dir else None
     n = len(index) if isinstance(index, list) else 1
-    latent_search = None
-    if search and hlc is None and learner != "hlc":
-        latent_search = LatentSearch(spec, cfg.latent_search, knf.latent_dim, cfg.latent_scale)
+    # Only the (−)HLC run's LLC half-phases search (ablation_latent); SystemEnv refuses it beside an HLC.
+    latent_search = LatentSearch(spec, cfg.latent_search, knf.latent_dim, cfg.latent_scale) if search else None
     return SystemEnv(
         spec, cfg, knf, llc_policy=llc, hlc_policy=hlc, learner=learner, num_envs=n, latent_search=latent_search
     )
