@@ -19,6 +19,7 @@ from pake.hlc.latent_search import LATENT_MARGIN, LatentSearch, LatentSearchConf
 from pake.kinematics import PartialChain
 from pake.knf.decode import Knf
 from pake.knf.onnx_decoder import OnnxDecoder
+from pake.mdp.commands import N_TORSO
 from pake.rl.frozen import FrozenPolicy
 from pake.robot import DEFAULT_SPEC, load_spec
 from stages import evaluate, train_hlc
@@ -64,7 +65,7 @@ def test_the_choice_never_costs_more_than_z0_and_reaches_the_target_as_well(smok
     assert np.abs(search.candidates).max() <= LATENT_MARGIN * LATENT_SCALE + 1e-6
     poses = _targets(spec, 8, 3)
     z = search.choose(decoder, poses)
-    assert z.shape == (8, knf.latent_dim)
+    assert z.shape == (8, knf.latent_dim) and np.any(z != 0)  # it moves off z = 0 for some
     assert np.array_equal(z, LatentSearch(spec, cfg, knf.latent_dim, LATENT_SCALE).choose(decoder, poses))
     zero = np.zeros_like(z, dtype=np.float32)
     at_z, at_0 = decoder(z.astype(np.float32), poses), decoder(zero, poses)
@@ -74,9 +75,13 @@ def test_the_choice_never_costs_more_than_z0_and_reaches_the_target_as_well(smok
         fk_z, fk_0 = (chain.pose(torch.as_tensor(r, dtype=torch.float64)).numpy() for r in (at_z, at_0))
     pos_z, pos_0 = (np.linalg.norm(fk[:, :3] - poses[:, :3], axis=-1) for fk in (fk_z, fk_0))
     assert np.all(pos_z <= pos_0 + cfg.pos_slack + 1e-6)
-    # With one candidate, z = 0 alone, the search is the (−)HLC.
-    only_zero = LatentSearch(spec, LatentSearchConfig(candidates=1), knf.latent_dim, LATENT_SCALE)
-    assert np.all(only_zero.choose(decoder, poses) == 0)
+    # The arm stays on z = 0's branch, at the chosen latent and along its glide from 0.
+    for alpha in (0.25, 0.5, 0.75, 1.0):
+        along = decoder((alpha * z).astype(np.float32), poses)
+        assert np.all(np.abs(along[:, N_TORSO:] - at_0[:, N_TORSO:]) <= cfg.max_joint_change + 1e-6)
+    # With one candidate, z = 0 alone, or with no arm change allowed, the search is the (−)HLC.
+    for strict in (LatentSearchConfig(candidates=1), LatentSearchConfig(candidates=64, max_joint_change=1e-9)):
+        assert np.all(LatentSearch(spec, strict, knf.latent_dim, LATENT_SCALE).choose(decoder, poses) == 0)
 
 
 def test_the_system_env_glides_to_the_searched_latent_and_holds_it(smoke_stack, spec):

@@ -1,6 +1,7 @@
 """A latent chosen by search, not by a learned HLC (not the paper's): for each EE target, the
 latent among K fixed draws whose decoded partial reference keeps the torso nearest its nominal
-pose while its FK still reaches the target as well as z = 0's does.
+pose while its FK still reaches the target as well as z = 0's does and its arm stays on z = 0's
+IK branch.
 
 Why: on a fixed LLC the EE error grows with how far the reference's torso is from nominal (on
 stage 3's validation episodes at z = 0, the position error correlates +0.44 with |roll|, +0.30
@@ -57,6 +58,17 @@ class LatentSearchConfig:
     # (−)HLC run trains at ≈ 300 steps/s, against 59 when searching every HLC step (docs/hlc.md).
     research_distance: float = 0.02  # m
     research_angle: float = 0.05  # rad
+    # A candidate's arm joints may each differ from z = 0's reference by at most this: the arm
+    # stays on z = 0's IK branch. Unbounded, the search chose for some targets an arm a joint of
+    # which was 2.9–3.7 rad from z = 0's, and the glide swung the arm round: 5 of its 7 extra
+    # falls on Table I's episodes (docs/hlc.md#latent-search).
+    max_joint_change: float = 0.6  # rad
+    # The glide decodes every z between 0 and the chosen latent, and the decoder may change
+    # branch on the way. The ``glide_checks`` least-cost candidates are decoded at
+    # ``glide_points`` evenly spaced points of their glide; the first whose arm stays within
+    # max_joint_change of z = 0's at each is chosen (if none does, z = 0).
+    glide_checks: int = 8
+    glide_points: int = 3
 
     def validate(self, key: str) -> None:
         check_seed(self.seed, f"{key}.seed={self.seed}")
@@ -67,6 +79,9 @@ class LatentSearchConfig:
         ranges.non_negative(f"{key}.time_constant", self.time_constant)
         ranges.non_negative(f"{key}.research_distance", self.research_distance)
         ranges.non_negative(f"{key}.research_angle", self.research_angle)
+        ranges.positive(f"{key}.max_joint_change", self.max_joint_change)
+        ranges.at_least(f"{key}.glide_checks", self.glide_checks, 1)
+        ranges.non_negative(f"{key}.glide_points", self.glide_points)
 
 
 def torso_cost(refs: np.ndarray, spec: RobotSpec) -> np.ndarray:
@@ -121,5 +136,29 @@ class LatentSearch:
             fk = self.chain.pose(torch.as_tensor(refs.reshape(n * k, -1), dtype=torch.float64)).numpy()
         pos, ori = _errors(fk.reshape(n, k, -1), np.repeat(poses[:, None], k, axis=1))
         holds = (pos <= pos[:, :1] + self.cfg.pos_slack) & (ori <= ori[:, :1] + self.cfg.ori_slack)
+        arm0 = refs[:, :1, N_TORSO:]  # z = 0's arm, (n, 1, joints)
+        holds &= _arm_change(refs[..., N_TORSO:], arm0) <= self.cfg.max_joint_change
         cost = np.where(holds, torso_cost(refs, self.spec), np.inf)  # z = 0 always holds
-        return self.candidates[np.argmin(cost, axis=1)].astype(np.float64)
+        best = np.argsort(cost, axis=1, kind="stable")[:, : self.cfg.glide_checks]  # least cost first
+        ok = np.isfinite(np.take_along_axis(cost, best, axis=1)) & self._glide_stays(decoder, poses, best, arm0, clear)
+        pick = np.where(ok.any(axis=1), best[np.arange(n), ok.argmax(axis=1)], 0)
+        return self.candidates[pick].astype(np.float64)
+
+    def _glide_stays(
+        self, decoder: Decoder, poses: np.ndarray, best: np.ndarray, arm0: np.ndarray, clear: bool
+    ) -> np.ndarray:
+        """(n, m): whether each candidate's glide from z = 0 keeps the decoded arm within
+        max_joint_change of z = 0's at every checked point."""
+        n, m = best.shape
+        p = self.cfg.glide_points
+        if p == 0:
+            return np.ones((n, m), bool)
+        alphas = np.arange(1, p + 1, dtype=np.float32) / (p + 1)
+        z = alphas[None, None, :, None] * self.candidates[best][:, :, None, :]  # (n, m, p, dim)
+        refs = decoder(z.reshape(n * m * p, -1), np.repeat(poses, m * p, axis=0), clear).reshape(n, m, p, -1)
+        return np.max(_arm_change(refs[..., N_TORSO:], arm0[:, :, None]), axis=-1) <= self.cfg.max_joint_change
+
+
+def _arm_change(arm: np.ndarray, arm0: np.ndarray) -> np.ndarray:
+    """The largest joint difference [rad] between arm references and z = 0's (broadcast)."""
+    return np.max(np.abs(arm - arm0), axis=-1)
