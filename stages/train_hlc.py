@@ -195,8 +195,10 @@ def make_system_env(
     llc = FrozenPolicy.load(llc_dir) if llc_dir else None
     hlc = FrozenPolicy.load(hlc_dir) if hlc_dir else None
     n = len(index) if isinstance(index, list) else 1
-    # Only the (−)HLC run's LLC half-phases search (ablation_latent); SystemEnv refuses it beside an HLC.
-    latent_search = LatentSearch(spec, cfg.latent_search, knf.latent_dim, cfg.latent_scale) if search else None
+    # The (−)HLC run's LLC half-phases search with ablation_latent="search", every env of a run
+    # whose HLC acts around the search (env.hlc_prior); SystemEnv refuses a search beside any other HLC.
+    with_search = search or cfg.hlc_prior == "search"
+    latent_search = LatentSearch(spec, cfg.latent_search, knf.latent_dim, cfg.latent_scale) if with_search else None
     return SystemEnv(
         spec, cfg, knf, llc_policy=llc, hlc_policy=hlc, learner=learner, num_envs=n, latent_search=latent_search
     )
@@ -219,7 +221,9 @@ def check_llc_env(env: LLCEnvConfig, llc_art: Artifact) -> None:
 
 # Config the (−)HLC run shares with a run after it: the LLC it fine-tuned is this run's.
 ABLATION_SHARED = ("robot", "phases", "llc_steps", "llc_ppo")
-HLC_ONLY_ENV = ("latent_penalty",)  # shapes only the HLC's reward
+# Shape only the HLC's side: its reward, and the latent its actions are added to (an --ablation
+# run fine-tunes no LLC, so the (−)HLC's LLC stays the one fine-tuned at z = 0).
+HLC_ONLY_ENV = ("latent_penalty", "hlc_prior", "latent_search")
 
 
 def check_ablation(cfg: HLCTrainConfig, abl: Artifact, inputs: dict[str, Artifact]) -> None:
@@ -338,7 +342,8 @@ def _validate(cfg: HLCTrainConfig, stage: StageRun, root: Path, state: dict, spe
         cfg.validation_seed, cfg.validation_episodes, cfg.validation_episode_s, cfg.validation_settle_s
     )
     at_zero = key == selection.START
-    stage.log(f"validating {'z = 0' if at_zero else f'the HLC after {key}'} on {episodes.episodes} episodes")
+    start = "the latent search (the HLC's prior)" if cfg.env.hlc_prior == "search" else "z = 0"
+    stage.log(f"validating {start if at_zero else f'the HLC after {key}'} on {episodes.episodes} episodes")
     got = selection.validate(
         episodes, spec, cfg.env, root, knf_path, store_root, at_zero, max(1, cfg.hlc_ppo.n_workers)
     )

@@ -142,15 +142,22 @@ def test_cli_refuses_bad_input(exported, tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "a").exists() and not (tmp_path / "b" / DEPLOY_JSON).exists()
 
 
-def test_an_hlc_trained_with_decode_time_clearance_is_refused(exported, tmp_path, monkeypatch, capsys):
-    """The exported KNF decoder has no clearance step: such a stack would not be the trained one."""
+@pytest.mark.parametrize(
+    ("setting", "says"),
+    [
+        ("env.knf_clearance=true", "no clearance"),  # the exported KNF decoder has no clearance step
+        ("env.hlc_prior=search", "latent search"),  # nor a latent search for the HLC to act around
+    ],
+)
+def test_an_hlc_the_exported_graphs_cannot_carry_is_refused(exported, tmp_path, monkeypatch, capsys, setting, says):
+    """Such a stack would not deploy as the trained one."""
     root, knf, llc = exported["root"], exported["knf"], exported["llc"]
     policies = {f"{d}/{f}": (exported["hlc"].path / d / f).read_bytes() for d in ("hlc", "llc") for f in POLICY_FILES}
-    clear = fake(root, "hlc", "env.knf_clearance=true", inputs={"knf": knf, "llc": llc}, files=policies)
+    art = fake(root, "hlc", setting, inputs={"knf": knf, "llc": llc}, files=policies)
     code, _, err = run_main(
-        monkeypatch, capsys, "export", "--hlc", clear.id, "--out", tmp_path / "c", "--artifacts-dir", root
+        monkeypatch, capsys, "export", "--hlc", art.id, "--out", tmp_path / "c", "--artifacts-dir", root
     )
-    assert code == 1 and error_line(err, "env.knf_clearance=true", "no clearance")
+    assert code == 1 and error_line(err, setting.split("=")[0], says)
     assert not (tmp_path / "c").exists()
 
 

@@ -180,3 +180,48 @@ def test_a_searched_ablation_fine_tunes_its_llc_and_evaluates(smoke_stack, tmp_p
     assert set(report.metrics["table"]) == {"Latent search"}
     with pytest.raises(PakeError, match="run it as 'Latent search'"):  # not the faithful (−)HLC row
         evaluate.run(smoke_opts(root), method_flags=[f"(-)HLC={art.id}"])
+
+
+def test_an_hlc_on_the_search_prior_is_a_residual_on_the_searched_latent(smoke_stack, spec):
+    """``hlc_prior="search"``: z = clip(z_search + λ·tanh(a), ±λ), z_search gliding as without an
+    HLC, so actions of 0 are the search; a search is given beside an HLC exactly then."""
+    knf = Knf.load(smoke_stack.knf.path, smoke_stack.root, spec)
+    llc = FrozenPolicy.load(smoke_stack.hlc.path / "llc")
+    pose = _targets(spec, 1, 5)[0]
+    cfg = HLCEnvConfig(hlc_prior="search", latent_search=LatentSearchConfig(candidates=32))
+    search = LatentSearch(spec, cfg.latent_search, knf.latent_dim, cfg.latent_scale)
+    env = SystemEnv(spec, cfg, knf, llc_policy=llc, learner="hlc", num_envs=2, latent_search=search)
+    for j in range(2):
+        env.reset_env(j, seed=j, options={"trajectory": FixedTarget(pose), "velocity": np.zeros(3)})
+    want = search.choose(env.decoder, pose[None])[0]
+    assert np.abs(want).max() > 0
+    residual = np.zeros((2, knf.latent_dim))
+    residual[1] = 0.5  # env 1's HLC pushes every coordinate by λ·tanh(0.5) ≈ 0.32
+    for k in range(1, 6):
+        env.step_batch(residual)
+        prior = want * (1 - 0.9**k)  # the search's 0.2 s low-pass at 50 Hz
+        assert np.allclose(env.z_prior, prior)
+        assert np.allclose(env.z[0], prior)
+        assert np.allclose(env.z[1], np.clip(prior + LATENT_SCALE * np.tanh(0.5), -LATENT_SCALE, LATENT_SCALE))
+    env.close()
+    with pytest.raises(ValueError, match="hlc_prior"):  # the prior asks for a search
+        SystemEnv(spec, cfg, knf, llc_policy=llc, learner="hlc")
+    with pytest.raises(ValueError, match="hlc_prior"):  # a search beside a paper HLC is refused
+        SystemEnv(spec, HLCEnvConfig(), knf, llc_policy=llc, learner="hlc", latent_search=search)
+    assert "hlc_prior" not in id_dict(HLCEnvConfig())  # the shipped artifacts keep their ids
+
+
+def test_an_hlc_on_the_search_prior_trains_validates_its_start_and_evaluates(smoke_stack, tmp_path):
+    """Stage 3 after the (−)HLC run with ``env.hlc_prior=search``: the (−)HLC's z = 0 LLC is
+    shared, the start validated is the latent search, and PAKE's row runs the HLC around it."""
+    root = copy_inputs(smoke_stack, tmp_path, smoke_stack.knf, smoke_stack.llc)
+    knf, llc = smoke_stack.knf.id, smoke_stack.llc.id
+    ablation = train_hlc.run(smoke_opts(root, "ablation=true"), knf, llc)
+    sets = ("env.hlc_prior=search", "env.latent_search.candidates=16", "validation_episodes=2")
+    art = train_hlc.run(smoke_opts(root, *sets), knf, llc, ablation_ref=ablation.id)
+    assert art.config["env"]["hlc_prior"] == "search" and not art.verify()
+    assert "latent search" in (art.path / "log.txt").read_text()  # its start, validated
+    selection = json.loads((art.path / train_hlc.STATE_FILE).read_text())["selection"]
+    assert set(selection["scores"]) == {"z=0", "phase 1"}
+    report = evaluate.run(smoke_opts(root), method_flags=[f"PAKE={art.id}", f"(-)HLC={ablation.id}"])
+    assert set(report.metrics["table"]) == {"PAKE", "(-)HLC"}

@@ -174,6 +174,11 @@ def load_stack(ref: str, artifacts_dir: str | Path) -> Stack:
             f"--hlc {ref}: trained with env.knf_clearance=true; the exported KNF decoder has no clearance "
             "step (pake/knf/clearance.py), so the deployed stack would not be the trained one"
         )
+    if env.hlc_prior != "zero":
+        raise PakeError(
+            f"--hlc {ref}: its HLC acts around the latent search (env.hlc_prior={env.hlc_prior!r}), which the "
+            "exported graphs do not carry (pake/hlc/latent_search.py), so the deployed stack would not be the trained one"
+        )
     where = f"knf {knf_art.id}"
     knf = Knf.from_state(Knf.read_state(knf_art.path / MODEL_FILE, where), spec, where)
     files = [f"{d}/{f}" for d in (HLC_DIR, LLC_DIR) for f in POLICY_FILES]

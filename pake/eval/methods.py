@@ -62,9 +62,19 @@ def _knf(inp: MethodInputs):
 
 
 def _pake(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
-    """The HLC (``hlc/``) choosing z, the KNF decoding, the fine-tuned LLC (``llc/``) tracking."""
+    """The HLC (``hlc/``) choosing z (around the latent search's where ``env.hlc_prior`` says so),
+    the KNF decoding, the fine-tuned LLC (``llc/``) tracking."""
     llc, hlc = FrozenPolicy.load(inp.artifact / "llc"), FrozenPolicy.load(inp.artifact / "hlc")
-    return SystemEnv(inp.spec, inp.env, _knf(inp), llc_policy=llc, hlc_policy=hlc, learner=None, num_envs=num_envs)
+    knf = _knf(inp)
+    search = _search(inp, knf) if inp.env.hlc_prior == "search" else None
+    return SystemEnv(
+        inp.spec, inp.env, knf, llc_policy=llc, hlc_policy=hlc, learner=None, num_envs=num_envs, latent_search=search
+    )
+
+
+def _search(inp: MethodInputs, knf) -> LatentSearch:
+    """The latent search of the artifact's ``env.latent_search`` settings."""
+    return LatentSearch(inp.spec, inp.env.latent_search, knf.latent_dim, inp.env.latent_scale)
 
 
 def _zero_latent(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
@@ -96,7 +106,7 @@ def _latent_search(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
     """The KNF decoded at the latent search's z for each EE target (the artifact's
     ``env.latent_search`` settings), the artifact's ``llc/`` tracking."""
     knf = _knf(inp)
-    search = LatentSearch(inp.spec, inp.env.latent_search, knf.latent_dim, inp.env.latent_scale)
+    search = _search(inp, knf)
     llc = FrozenPolicy.load(inp.artifact / "llc")
     return SystemEnv(
         inp.spec, inp.env, knf, llc_policy=llc, hlc_policy=None, learner=None, num_envs=num_envs, latent_search=search

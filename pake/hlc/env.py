@@ -3,7 +3,8 @@
 Every HLC step: the action a ∈ R^12 becomes a latent z = λ·tanh(a) (Eq. 1, λ = latent scale),
 the KNF decodes (z, current EE target) into a partial reference, whose (h, roll, pitch) become the
 LLC's torso command and whose arm joints become the arm's PD targets; the LLC then acts on the
-legs. The same env trains either side: ``learner="hlc"`` (the LLC is a frozen policy inside) or
+legs. With ``hlc_prior="search"`` (not the paper's) the HLC's latent is a residual on the latent
+search's: z = clip(z_search + λ·tanh(a), ±λ), so an HLC whose actions are 0 is the search. The same env trains either side: ``learner="hlc"`` (the LLC is a frozen policy inside) or
 ``learner="llc"`` (fine-tuning, with the HLC frozen inside). Without an HLC policy, z = 0 — the
 paper's (−)HLC ablation — or, given a latent search (pake/hlc/latent_search.py), its z per target.
 
@@ -64,6 +65,10 @@ class HLCEnvConfig:
     # How z is chosen where a latent search stands in for the HLC (not the paper's):
     # pake/hlc/latent_search.py, the "Latent search" method and ablation_latent="search".
     latent_search: LatentSearchConfig = added_field(LatentSearchConfig())
+    # What an HLC's latent is measured from (not the paper's): "zero", the paper's z = λ·tanh(a),
+    # or "search", a residual on the latent search's z for the current EE target (residual policy
+    # learning): an untrained HLC then starts where the search stands (docs/hlc.md#an-hlc-on-the-latent-search).
+    hlc_prior: Literal["zero", "search"] = added_field("zero")
     bezier_weights: tuple[float, float] = WEIGHT_RANGE
 
     def validate(self, key: str) -> None:
@@ -109,7 +114,8 @@ class SystemEnv(gym.Env):
         """Without an HLC (``hlc_policy`` None, the LLC learning or frozen), z is
         ``fixed_latent`` (0 by default: the (−)HLC; another constant for ``pake latent-headroom``)
         or, given ``latent_search``, the latent it chooses for each env's EE target
-        (pake/hlc/latent_search.py)."""
+        (pake/hlc/latent_search.py). Beside an HLC a search is given exactly when
+        ``cfg.hlc_prior`` is "search": the HLC's latent is then a residual on the search's."""
         if learner != "llc" and llc_policy is None:
             raise ValueError("a frozen LLC policy is needed unless the LLC is the learner")
         if cfg.decimation < 1:
@@ -138,11 +144,14 @@ class SystemEnv(gym.Env):
         self.fixed_latent = np.zeros(self.latent_dim) if fixed_latent is None else np.asarray(fixed_latent, float)
         if self.fixed_latent.shape != (self.latent_dim,):
             raise ValueError(f"fixed_latent of shape {self.fixed_latent.shape}: expected ({self.latent_dim},)")
-        if latent_search is not None and (hlc_policy is not None or learner == "hlc"):
+        with_hlc = hlc_policy is not None or learner == "hlc"
+        if with_hlc and (latent_search is not None) != (cfg.hlc_prior == "search"):
             raise ValueError(
-                "SystemEnv: a latent search chooses z where no HLC does (hlc_policy None, learner not 'hlc')"
+                "SystemEnv: beside an HLC, a latent search is given exactly when cfg.hlc_prior is 'search' "
+                f"(here {cfg.hlc_prior!r}, search {'given' if latent_search is not None else 'not given'})"
             )
         self.latent_search = latent_search
+        self.z_prior = np.zeros((n, self.latent_dim))  # the search's low-passed z: an HLC's residual is added to it
         self._searched_pose = np.full((n, POSE_DIM), np.nan, np.float32)  # each env's last searched target
         self._searched_z = np.zeros((n, self.latent_dim))
         # The inputs of each env's last decode as the decoder sees them (float32; NaN: none yet,
@@ -251,22 +260,37 @@ class SystemEnv(gym.Env):
         self._record_errors()
         neg = self.cfg.smoothness * d
         if self.learner == "hlc" and self.cfg.latent_penalty:  # the LLC, learning, cannot change z
-            neg = neg + self.cfg.latent_penalty * np.sum(np.square(self.z), axis=-1)
+            neg = neg + self.cfg.latent_penalty * np.sum(np.square(self.z - self.z_prior), axis=-1)
         return obs, r * np.exp(-NEG_GAIN * neg), terminated, truncated, infos
 
     def _choose_latents(self, rows: np.ndarray, obs: dict[str, np.ndarray]) -> None:
         """The frozen HLC re-chooses z for these envs from the batch's observations ``obs`` (one
-        batched inference); none: the latent search's choice, else z = ``fixed_latent`` (0 unless given)."""
+        batched inference), around the search's z where it has one; no HLC: the latent search's
+        choice, else z = ``fixed_latent`` (0 unless given)."""
         if len(rows) == 0:
             return
+        self._follow_search(rows)
+        if self.hlc_policy is not None:
+            self.z[rows] = self._around_prior(rows, self.latent(self.hlc_policy({k: v[rows] for k, v in obs.items()})))
+        elif self.latent_search is not None:
+            self.z[rows] = self.z_prior[rows]
+        else:
+            self.z[rows] = self.fixed_latent
+
+    def _follow_search(self, rows: np.ndarray) -> None:
+        """One HLC step of the low-pass that takes these envs' ``z_prior`` toward the latent
+        search's z for their current EE targets (none: it stays 0)."""
         if self.latent_search is not None:
             dt = self.cfg.decimation * self.cfg.llc.world.control_dt
-            self.z[rows] = follow(self.z[rows], self._searched(rows), dt, self.latent_search.cfg.time_constant)
-            return
-        if self.hlc_policy is None:
-            self.z[rows] = self.fixed_latent
-            return
-        self.z[rows] = self.latent(self.hlc_policy({k: v[rows] for k, v in obs.items()}))
+            tau = self.latent_search.cfg.time_constant
+            self.z_prior[rows] = follow(self.z_prior[rows], self._searched(rows), dt, tau)
+
+    def _around_prior(self, rows: np.ndarray, residual: np.ndarray) -> np.ndarray:
+        """An HLC's latent for these envs: its own (Eq. 1), or with ``hlc_prior="search"`` that
+        residual added to the search's z and clipped into the HLC's range ±λ."""
+        if self.latent_search is None:
+            return residual
+        return np.clip(self.z_prior[rows] + residual, -self.cfg.latent_scale, self.cfg.latent_scale)
 
     def _searched(self, rows: np.ndarray) -> np.ndarray:
         """The latent search's z for these envs' current EE targets, searched again only where a
@@ -308,7 +332,7 @@ class SystemEnv(gym.Env):
         self.has_applied[j] = False
         self.err_sum[j], self.err_n[j] = 0.0, 0
         rows = np.array([j])
-        self.z[j] = 0.0  # an HLC's episode, or a latent search's low-pass, starts at z = 0
+        self.z[j] = self.z_prior[j] = 0.0  # an HLC's episode, or a latent search's low-pass, starts at z = 0
         self._searched_pose[j] = np.nan  # each episode searches its own target: none carried over
         if self.learner != "hlc":
             self._choose_latents(rows, self.llc.observation_batch())
@@ -342,7 +366,9 @@ class SystemEnv(gym.Env):
         caller resets it."""
         n = self.num_envs
         if self.learner == "hlc":
-            self.z[:] = self.latent(actions)
+            every = np.arange(n)
+            self._follow_search(every)
+            self.z[:] = self._around_prior(every, self.latent(actions))
             ended = np.zeros(n, dtype=bool)
             totals = np.zeros(n)
             for k in range(self.cfg.decimation):

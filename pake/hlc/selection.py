@@ -66,8 +66,10 @@ def validate(
     workers: int,
 ) -> dict[str, float]:
     """Score the candidate in the run directory ``root`` (its ``llc/`` and, unless ``at_zero``,
-    its ``hlc/``) on the validation episodes, as ``pake evaluate`` runs PAKE or z = 0."""
+    its ``hlc/``) on the validation episodes, as ``pake evaluate`` runs PAKE or z = 0 (with
+    ``env.hlc_prior="search"``, the start is the latent search: an HLC whose actions are 0)."""
     env = with_timing(env, episodes)
-    method = "(-)HLC on PAKE's LLC" if at_zero else "PAKE"
+    start = "Latent search" if env.hlc_prior == "search" else "(-)HLC on PAKE's LLC"
+    method = start if at_zero else "PAKE"
     inputs = MethodInputs(spec, env, root, knf_path, artifacts_dir)
     return score(run_episodes(method, inputs, episode_specs(episodes, spec, env), workers, LOCKSTEP))
