@@ -4,7 +4,8 @@ Every HLC step: the action a ∈ R^12 becomes a latent z = λ·tanh(a) (Eq. 1, �
 the KNF decodes (z, current EE target) into a partial reference, whose (h, roll, pitch) become the
 LLC's torso command and whose arm joints become the arm's PD targets; the LLC then acts on the
 legs. With ``hlc_prior="search"`` (not the paper's) the HLC's latent is a residual on the latent
-search's: z = clip(z_search + λ·tanh(a), ±λ), so an HLC whose actions are 0 is the search. The same env trains either side: ``learner="hlc"`` (the LLC is a frozen policy inside) or
+search's: z = clip(z_search + λ·tanh(a), ±λ), so an HLC whose actions are 0 is the search. The
+same env trains either side: ``learner="hlc"`` (the LLC is a frozen policy inside) or
 ``learner="llc"`` (fine-tuning, with the HLC frozen inside). Without an HLC policy, z = 0 — the
 paper's (−)HLC ablation — or, given a latent search (pake/hlc/latent_search.py), its z per target.
 
