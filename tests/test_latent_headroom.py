@@ -10,7 +10,7 @@ import pytest
 from pake.errors import PakeError
 from pake.eval.latent_headroom import best_of, draw_group
 from pake.hlc.env import LATENT_SCALE
-from pake.hlc.latent_search import LATENT_MARGIN
+from pake.hlc.latent_search import LATENT_MARGIN, draw_latents
 from stages import latent_headroom
 from stages.latent_headroom import HeadroomSettings
 
@@ -34,6 +34,9 @@ def test_latents_are_a_pure_function_of_seed_and_group_inside_the_hlcs_range():
     z = draw_group(7, 0, 3, 0.3, 12, LATENT_SCALE)
     assert z.shape == (3, 12) and np.array_equal(z, draw_group(7, 0, 3, 0.3, 12, LATENT_SCALE))
     assert not np.array_equal(z, draw_group(7, 1, 3, 0.3, 12, LATENT_SCALE))  # each group its own draws
+    # Not episode 2's velocity stream (seed, 2, 1) (pake/eval/episodes.py): a namespace of their own.
+    episode_stream = draw_latents(np.random.default_rng((7, 2, 1)), 3, 0.3, 12, LATENT_SCALE)
+    assert not np.array_equal(draw_group(7, 1, 3, 0.3, 12, LATENT_SCALE), episode_stream)
     wide = draw_group(7, 0, 50, 5.0, 12, LATENT_SCALE)
     assert np.abs(wide).max() == pytest.approx(LATENT_MARGIN * LATENT_SCALE)  # clipped, never at ±λ
 

@@ -16,13 +16,17 @@ import numpy as np
 from pake.hlc.latent_search import draw_latents
 from pake.hlc.selection import score
 
-LATENT_STREAM = 2  # the latents draw from (seed, 2); the episodes from seed (pake/eval/episodes.py)
+# The latents draw from the seed under spawn key (2, group): a namespace of its own, apart from the
+# episodes' seed, (seed, i) and (seed, i, 1) streams (pake/eval/episodes.py) and the latent
+# search's spawn key (3,), whatever the episode count.
+LATENT_STREAM = 2
 
 
 def draw_group(seed: int, group: int, count: int, std: float, dim: int, latent_scale: float) -> np.ndarray:
     """``count`` constant latents of group ``group``, N(0, std²) per coordinate, clipped into the
     HLC's range: a pure function of (seed, group), so each group's draws are its own."""
-    return draw_latents(np.random.default_rng((seed, LATENT_STREAM, group)), count, std, dim, latent_scale)
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(LATENT_STREAM, group)))
+    return draw_latents(rng, count, std, dim, latent_scale)
 
 
 def best_of(runs: list[list[dict]]) -> dict[str, float]:
