@@ -120,6 +120,11 @@ class HLCTrainConfig:
             raise PakeError(
                 f"ablation_latent={self.ablation_latent!r} without ablation=true: only the (−)HLC run has no HLC"
             )
+        if self.ablation and self.env.hlc_prior != "zero":
+            raise PakeError(
+                f"env.hlc_prior={self.env.hlc_prior!r} with ablation=true: the (−)HLC run has no HLC to act around"
+                " the search (ablation_latent=search fine-tunes its LLC at the searched latents)"
+            )
         if self.ablation and self.llc_steps == 0:
             raise PakeError(
                 "llc_steps=0 with ablation=true: the (−)HLC run fine-tunes only the LLC, it would train nothing"
@@ -187,7 +192,8 @@ def make_system_env(
 ) -> SystemEnv:
     """The system env of vector-env slot ``index``, or one batched system env holding the slots
     in the list ``index`` (a worker's envs; see pake.rl.vec_env); ``search``: z from the latent
-    search where no HLC chooses it."""
+    search where no HLC chooses it (with ``env.hlc_prior="search"`` the search is built anyway,
+    for the HLC to act around)."""
     from pake.knf.decode import Knf
 
     spec = load_spec(robot)

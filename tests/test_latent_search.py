@@ -154,6 +154,11 @@ def test_a_recorded_config_at_the_default_search_verifies_under_the_id_it_had():
     moved_cfg = train_hlc.HLCTrainConfig(env=HLCEnvConfig(latent_search=LatentSearchConfig(std=0.2)))
     kept = without_added_defaults(json.loads(json.dumps(to_dict(moved_cfg))), cfg)
     assert kept["env"]["latent_search"]["std"] == 0.2
+    # A record from before some of the search's keys existed: those read at their default.
+    older = json.loads(json.dumps(to_dict(cfg)))
+    for added in ("max_joint_change", "glide_checks", "glide_points"):
+        del older["env"]["latent_search"][added]
+    assert "latent_search" not in without_added_defaults(older, cfg)["env"]
 
 
 def test_a_searched_ablation_fine_tunes_its_llc_and_evaluates(smoke_stack, tmp_path):
@@ -216,6 +221,8 @@ def test_an_hlc_on_the_search_prior_trains_validates_its_start_and_evaluates(smo
     shared, the start validated is the latent search, and PAKE's row runs the HLC around it."""
     root = copy_inputs(smoke_stack, tmp_path, smoke_stack.knf, smoke_stack.llc)
     knf, llc = smoke_stack.knf.id, smoke_stack.llc.id
+    with pytest.raises(PakeError, match="hlc_prior='search' with ablation=true"):  # no HLC to act around it
+        train_hlc.run(smoke_opts(root, "ablation=true", "env.hlc_prior=search"), knf, llc)
     ablation = train_hlc.run(smoke_opts(root, "ablation=true"), knf, llc)
     sets = ("env.hlc_prior=search", "env.latent_search.candidates=16", "validation_episodes=2")
     art = train_hlc.run(smoke_opts(root, *sets), knf, llc, ablation_ref=ablation.id)

@@ -70,12 +70,21 @@ def without_added_defaults(config: dict, default: Any) -> dict:
     out = {}
     for key, value in config.items():
         f = fields.get(key)
-        if f is not None and f.metadata.get(ADDED) and _json_value(field_default(f)) == _json_value(value):
+        if f is not None and f.metadata.get(ADDED) and _at_default(field_default(f), value):
             continue
         nested = getattr(default, key, None) if f is not None else None
         is_nested = isinstance(value, dict) and dataclasses.is_dataclass(nested)
         out[key] = without_added_defaults(value, nested) if is_nested else value
     return out
+
+
+def _at_default(default: Any, value: Any) -> bool:
+    """Whether a recorded ``value`` is ``default``. A nested config's record may predate some of
+    its keys: they count at their default, as :func:`pake.config.from_dict` reads them."""
+    want, got = _json_value(default), _json_value(value)
+    if isinstance(want, dict) and isinstance(got, dict):
+        got = {**want, **got}
+    return want == got
 
 
 def _json_value(value: Any) -> Any:

@@ -57,8 +57,9 @@ class HLCEnvConfig:
     action_clip: float = 3.0
     decimation: int = 2  # LLC steps per HLC step (100 Hz / 2 = 50 Hz)
     smoothness: float = 20.0  # scale of ‖q_ref,t − q_ref,t−1‖², a penalty in r_neg (Sec. III-D.1)
-    # Scale of ‖z‖², a penalty in the HLC's r_neg (not the paper's; 0 = off): z = 0 is where the
-    # (−)HLC stands, and the HLC leaves it only where the task reward pays for it (docs/hlc.md).
+    # Scale of ‖z − z_prior‖², a penalty in the HLC's r_neg (not the paper's; 0 = off): z_prior
+    # (0, or the search's z with hlc_prior="search") is where the HLC starts, and it leaves it
+    # only where the task reward pays for it (docs/hlc.md).
     latent_penalty: float = added_field(0.0)
     # Decode-time clearance (not the paper's): a decoded reference whose arm is in the body is
     # moved out of it along the EE pose's null space where the pose allows (pake/knf/clearance.py).

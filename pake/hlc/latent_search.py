@@ -63,8 +63,9 @@ class LatentSearchConfig:
     # which was 2.9–3.7 rad from z = 0's, and the glide swung the arm round: 5 of its 7 extra
     # falls on Table I's episodes (docs/hlc.md#latent-search).
     max_joint_change: float = 0.6  # rad
-    # The glide decodes every z between 0 and the chosen latent, and the decoder may change
-    # branch on the way. The ``glide_checks`` least-cost candidates are decoded at
+    # The glide decodes every z between 0 and the chosen latent (at an episode's start; a moving
+    # target searched again glides from the previous choice, unchecked), and the decoder may
+    # change branch on the way. The ``glide_checks`` least-cost candidates are decoded at
     # ``glide_points`` evenly spaced points of their glide; the first whose arm stays within
     # max_joint_change of z = 0's at each is chosen (if none does, z = 0).
     glide_checks: int = 8

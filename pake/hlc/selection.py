@@ -8,6 +8,8 @@ candidate on Table I's protocol, on a seed that neither training nor Table I use
 HLC start where the (−)HLC stands and only improve. A candidate is better when more of its
 episodes succeed (no fall, position < 0.1 m, orientation < 0.2 rad: Table I's success rate) or,
 at an equal rate, when its mean position error is lower; a tie keeps the earlier candidate.
+With ``env.hlc_prior="search"`` the start (still keyed ``START``) is the latent search instead of
+z = 0: an HLC whose actions are 0 acts at the search's latent.
 """
 
 from __future__ import annotations
