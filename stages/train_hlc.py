@@ -52,8 +52,7 @@ from pake.config import added_field, from_dict, to_dict
 from pake.errors import PakeError
 from pake.eval.episodes import EPISODE_S, SETTLE_S
 from pake.hlc import selection
-from pake.hlc.env import HLCEnvConfig, SystemEnv
-from pake.hlc.latent_search import LatentSearch
+from pake.hlc.env import HLCEnvConfig, SystemEnv, env_latent_search
 from pake.llc.env import LLCEnvConfig
 from pake.rl.callbacks import CHECKPOINT_DIR, curve_rows, load_checkpoint_state, truncate_curve
 from pake.rl.frozen import FrozenPolicy
@@ -204,7 +203,7 @@ def make_system_env(
     # The (−)HLC run's LLC half-phases search with ablation_latent="search", every env of a run
     # whose HLC acts around the search (env.hlc_prior); SystemEnv refuses a search beside any other HLC.
     with_search = search or cfg.hlc_prior == "search"
-    latent_search = LatentSearch(spec, cfg.latent_search, knf.latent_dim, cfg.latent_scale) if with_search else None
+    latent_search = env_latent_search(spec, cfg, knf) if with_search else None
     return SystemEnv(
         spec, cfg, knf, llc_policy=llc, hlc_policy=hlc, learner=learner, num_envs=n, latent_search=latent_search
     )

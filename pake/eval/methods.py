@@ -17,8 +17,7 @@ from typing import Literal
 
 import numpy as np
 
-from pake.hlc.env import HLCEnvConfig, SystemEnv
-from pake.hlc.latent_search import LatentSearch
+from pake.hlc.env import HLCEnvConfig, SystemEnv, env_latent_search
 from pake.rl.frozen import FrozenPolicy
 from pake.robot import RobotSpec
 
@@ -66,15 +65,10 @@ def _pake(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
     the KNF decoding, the fine-tuned LLC (``llc/``) tracking."""
     llc, hlc = FrozenPolicy.load(inp.artifact / "llc"), FrozenPolicy.load(inp.artifact / "hlc")
     knf = _knf(inp)
-    search = _search(inp, knf) if inp.env.hlc_prior == "search" else None
+    search = env_latent_search(inp.spec, inp.env, knf) if inp.env.hlc_prior == "search" else None
     return SystemEnv(
         inp.spec, inp.env, knf, llc_policy=llc, hlc_policy=hlc, learner=None, num_envs=num_envs, latent_search=search
     )
-
-
-def _search(inp: MethodInputs, knf) -> LatentSearch:
-    """The latent search of the artifact's ``env.latent_search`` settings."""
-    return LatentSearch(inp.spec, inp.env.latent_search, knf.latent_dim, inp.env.latent_scale)
 
 
 def _zero_latent(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
@@ -106,7 +100,7 @@ def _latent_search(inp: MethodInputs, num_envs: int = 1) -> SystemEnv:
     """The KNF decoded at the latent search's z for each EE target (the artifact's
     ``env.latent_search`` settings), the artifact's ``llc/`` tracking."""
     knf = _knf(inp)
-    search = _search(inp, knf)
+    search = env_latent_search(inp.spec, inp.env, knf)
     llc = FrozenPolicy.load(inp.artifact / "llc")
     return SystemEnv(
         inp.spec, inp.env, knf, llc_policy=llc, hlc_policy=None, learner=None, num_envs=num_envs, latent_search=search

@@ -92,6 +92,12 @@ def latent_from_action(action, cfg: HLCEnvConfig):
     return cfg.latent_scale * xp.tanh(xp.clip(action, -cfg.action_clip, cfg.action_clip))
 
 
+def env_latent_search(spec: RobotSpec, cfg: HLCEnvConfig, knf) -> LatentSearch:
+    """The latent search of an env config (its ``latent_search`` settings, latent scale and the
+    KNF's latent size): what every caller that gives a :class:`SystemEnv` a search builds."""
+    return LatentSearch(spec, cfg.latent_search, knf.latent_dim, cfg.latent_scale)
+
+
 def sample_velocity(rng: np.random.Generator, cfg: LLCEnvConfig) -> np.ndarray:
     """Uniform over the maximum ranges, curriculum factors at 1 (Sec. III-D.2)."""
     r = cfg.commands
