@@ -84,6 +84,49 @@ def test_the_choice_never_costs_more_than_z0_and_reaches_the_target_as_well(smok
         assert np.all(LatentSearch(spec, strict, knf.latent_dim, LATENT_SCALE).choose(decoder, poses) == 0)
 
 
+def test_a_re_search_stays_near_its_previous_choice_and_keeps_the_checks(smoke_stack, spec):
+    """refine: among z = 0, the previous choice and offsets around it, the least torso cost that
+    reaches the moved target as z = 0 does, its arm on z = 0's branch along the glide from where
+    z stands; never worse than the previous choice when that still holds."""
+    knf = Knf.load(smoke_stack.knf.path, smoke_stack.root, spec)
+    decoder = OnnxDecoder(knf)
+    cfg = LatentSearchConfig(candidates=64, refine_candidates=16)
+    search = LatentSearch(spec, cfg, knf.latent_dim, LATENT_SCALE)
+    poses = _targets(spec, 8, 3)
+    first = search.choose(decoder, poses)
+    moved_poses = poses.copy()
+    moved_poses[:, 0] += 0.02
+    start = 0.5 * first  # half-way through its glide
+    z = search.refine(decoder, moved_poses, first, start)
+    assert z.shape == first.shape and np.abs(z).max() <= LATENT_MARGIN * LATENT_SCALE + 1e-6
+    # Each choice is z = 0, the previous one, or within the offsets' reach of the previous one.
+    reach = np.abs(search.offsets).max() + 1e-6
+    assert np.all((np.abs(z - first).max(axis=1) <= reach) | np.all(z == 0, axis=1))
+    at_z, at_0 = decoder(z.astype(np.float32), moved_poses), decoder(np.zeros_like(z, np.float32), moved_poses)
+    assert np.all(torso_cost(at_z, spec) <= torso_cost(at_0, spec) + 1e-9)
+    chain = PartialChain.from_spec(spec)
+    with torch.no_grad():
+        fk_z, fk_0 = (chain.pose(torch.as_tensor(r, dtype=torch.float64)).numpy() for r in (at_z, at_0))
+    pos_z, pos_0 = (np.linalg.norm(fk[:, :3] - moved_poses[:, :3], axis=-1) for fk in (fk_z, fk_0))
+    assert np.all(pos_z <= pos_0 + cfg.pos_slack + 1e-6)
+    for alpha in (0.25, 0.5, 0.75, 1.0):
+        along = decoder((start + alpha * (z - start)).astype(np.float32), moved_poses)
+        assert np.all(np.abs(along[:, N_TORSO:] - at_0[:, N_TORSO:]) <= cfg.max_joint_change + 1e-6)
+    # The target unchanged and z standing at the previous choice, that choice is a candidate whose
+    # glide is trivial: the re-search costs no more (or falls back to z = 0, when the 8 cheaper
+    # candidates checked all fail their glide).
+    again = search.refine(decoder, poses, first, first)
+    cost_again, cost_first = (torso_cost(decoder(x.astype(np.float32), poses), spec) for x in (again, first))
+    assert np.all((cost_again <= cost_first + 1e-9) | np.all(again == 0, axis=1))
+    # With no offsets a re-search is a full one; with no arm change allowed it is z = 0.
+    full = LatentSearch(spec, LatentSearchConfig(candidates=64, refine_candidates=0), knf.latent_dim, LATENT_SCALE)
+    assert np.array_equal(full.refine(decoder, moved_poses, first, start), full.choose(decoder, moved_poses))
+    strict = LatentSearch(spec, LatentSearchConfig(candidates=64, max_joint_change=1e-9), knf.latent_dim, LATENT_SCALE)
+    assert np.all(strict.refine(decoder, moved_poses, first, start) == 0)
+    # The offsets come after the K draws from the same stream: the full search is unchanged by them.
+    assert np.array_equal(search.candidates, full.candidates)
+
+
 def test_the_system_env_glides_to_the_searched_latent_and_holds_it(smoke_stack, spec):
     """A fixed target: z starts at 0 and follows the searched latent through the low-pass, one
     step per HLC step (every ``decimation`` LLC steps); with no low-pass it is there at once."""
@@ -112,6 +155,44 @@ def test_the_system_env_glides_to_the_searched_latent_and_holds_it(smoke_stack, 
         env.close()
     with pytest.raises(ValueError, match="latent search"):
         SystemEnv(spec, HLCEnvConfig(), knf, llc_policy=llc, hlc_policy=llc, learner=None, latent_search=search)
+
+
+class SteppedTarget:
+    """An EE target that holds one pose, then from ``at`` [s] on another."""
+
+    def __init__(self, before: np.ndarray, after: np.ndarray, at: float):
+        self.before, self.after, self.at = before, after, at
+
+    def pose(self, t: float) -> np.ndarray:
+        return self.before if t < self.at else self.after
+
+
+def test_a_target_that_moved_is_searched_again_near_the_previous_choice(smoke_stack, spec):
+    """The system env refines (not re-draws) once the target moved: the new searched latent is
+    ``refine`` of the old one, its glide checked from where z stood."""
+    knf = Knf.load(smoke_stack.knf.path, smoke_stack.root, spec)
+    llc = FrozenPolicy.load(smoke_stack.hlc.path / "llc")
+    pose = _targets(spec, 1, 5)[0]
+    after = pose.copy()
+    after[0] += 0.03  # 3 cm: past the 2 cm at which a target is searched again
+    cfg = HLCEnvConfig(latent_search=LatentSearchConfig(candidates=32, refine_candidates=8))
+    search = LatentSearch(spec, cfg.latent_search, knf.latent_dim, cfg.latent_scale)
+    env = SystemEnv(spec, cfg, knf, llc_policy=llc, learner=None, latent_search=search)
+    env.reset_env(0, seed=0, options={"trajectory": SteppedTarget(pose, after, 0.1), "velocity": np.zeros(3)})
+    first = search.choose(env.decoder, pose[None])
+    dt, tau = cfg.decimation * cfg.llc.world.control_dt, cfg.latent_search.time_constant
+    refined_at = []
+    for k in range(20):
+        before = env.z_prior.copy()
+        for _ in range(cfg.decimation):
+            env.step_batch(None)
+        if not np.allclose(env.z_prior, follow(before, first, dt, tau)):
+            want = search.refine(env.decoder, after.astype(np.float32)[None], first, before)
+            assert np.allclose(env.z_prior, follow(before, want, dt, tau))
+            refined_at.append(k)
+            first = want
+    assert len(refined_at) <= 1  # searched again once: the target holds after it moved
+    env.close()
 
 
 def test_the_low_pass_reaches_the_searched_latent_smoothly():
@@ -156,7 +237,7 @@ def test_a_recorded_config_at_the_default_search_verifies_under_the_id_it_had():
     assert kept["env"]["latent_search"]["std"] == 0.2
     # A record from before some of the search's keys existed: those read at their default.
     older = json.loads(json.dumps(to_dict(cfg)))
-    for added in ("max_joint_change", "glide_checks", "glide_points"):
+    for added in ("max_joint_change", "glide_checks", "glide_points", "refine_candidates", "refine_std"):
         del older["env"]["latent_search"][added]
     assert "latent_search" not in without_added_defaults(older, cfg)["env"]
 

@@ -308,10 +308,16 @@ class SystemEnv(gym.Env):
         # In float32, as the decoder sees them: a fixed target's pose(t) moves in its last bits.
         poses = np.stack([self.target_pose(j) for j in rows]).astype(np.float32)
         fresh = moved(self._searched_pose[rows], poses, search.cfg.research_distance, search.cfg.research_angle)
-        if fresh.any():
-            todo = rows[fresh]
-            self._searched_z[todo] = search.choose(self.decoder, poses[fresh], self.cfg.knf_clearance)
-            self._searched_pose[todo] = poses[fresh]
+        first = fresh & np.isnan(self._searched_pose[rows, 0])  # this episode's first search
+        clear = self.cfg.knf_clearance
+        if first.any():
+            self._searched_z[rows[first]] = search.choose(self.decoder, poses[first], clear)
+        if (again := fresh & ~first).any():
+            todo = rows[again]
+            self._searched_z[todo] = search.refine(
+                self.decoder, poses[again], self._searched_z[todo], self.z_prior[todo], clear
+            )
+        self._searched_pose[rows[fresh]] = poses[fresh]
         return self._searched_z[rows]
 
     def reset_env(self, j: int, seed: int | None = None, options: dict | None = None):

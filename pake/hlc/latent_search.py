@@ -7,8 +7,10 @@ Why: on a fixed LLC the EE error grows with how far the reference's torso is fro
 stage 3's validation episodes at z = 0, the position error correlates +0.44 with |roll|, +0.30
 with |pitch| and +0.35 with |h − h_nominal|: docs/hlc.md#latent-search). The KNF's latent spans
 the torso's redundancy at a fixed EE pose, so a latent can bring the torso back toward nominal
-without moving the EE target. The search is a pure function of the target, and z glides to the
-searched latent from 0 (:func:`follow`): a fixed target is searched once per episode.
+without moving the EE target. A first search is a pure function of the target, and z glides to
+the searched latent from 0 (:func:`follow`): a fixed target is searched once per episode. A moving
+target is searched again near the previous choice (:meth:`LatentSearch.refine`), so along a
+trajectory the choice also depends on where it came from.
 """
 
 from __future__ import annotations
@@ -63,13 +65,19 @@ class LatentSearchConfig:
     # which was 2.9–3.7 rad from z = 0's, and the glide swung the arm round: 5 of its 7 extra
     # falls on Table I's episodes (docs/hlc.md#latent-search).
     max_joint_change: float = 0.6  # rad
-    # The glide decodes every z between 0 and the chosen latent (at an episode's start; a moving
-    # target searched again glides from the previous choice, unchecked), and the decoder may
-    # change branch on the way. The ``glide_checks`` least-cost candidates are decoded at
-    # ``glide_points`` evenly spaced points of their glide; the first whose arm stays within
-    # max_joint_change of z = 0's at each is chosen (if none does, z = 0).
+    # The glide decodes every z between where z stands (0 at an episode's start) and the chosen
+    # latent, and the decoder may change branch on the way. The ``glide_checks`` least-cost
+    # candidates are decoded at ``glide_points`` evenly spaced points of their glide; the first
+    # whose arm stays within max_joint_change of z = 0's at each is chosen (if none does, z = 0).
     glide_checks: int = 8
     glide_points: int = 3
+    # A moving target searched again is searched near its previous choice (:meth:`LatentSearch.refine`):
+    # among that choice, z = 0 and ``refine_candidates`` fixed offsets of std ``refine_std``
+    # added to it, its glide checked from where z stands. The choice then follows the target
+    # instead of jumping across the latent space, and a re-search costs ≈ 1/6 of a full one
+    # (docs/hlc.md#latent-search). 0: every search is a full one, over the K draws.
+    refine_candidates: int = 64
+    refine_std: float = 0.1
 
     def validate(self, key: str) -> None:
         check_seed(self.seed, f"{key}.seed={self.seed}")
@@ -83,6 +91,8 @@ class LatentSearchConfig:
         ranges.positive(f"{key}.max_joint_change", self.max_joint_change)
         ranges.at_least(f"{key}.glide_checks", self.glide_checks, 1)
         ranges.non_negative(f"{key}.glide_points", self.glide_points)
+        ranges.non_negative(f"{key}.refine_candidates", self.refine_candidates)
+        ranges.positive(f"{key}.refine_std", self.refine_std)
 
 
 def torso_cost(refs: np.ndarray, spec: RobotSpec) -> np.ndarray:
@@ -122,17 +132,42 @@ class LatentSearch:
     def __init__(self, spec: RobotSpec, cfg: LatentSearchConfig, latent_dim: int, latent_scale: float):
         self.spec, self.cfg = spec, cfg
         self.chain = PartialChain.from_spec(spec)
+        self.bound = LATENT_MARGIN * latent_scale
         rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(SEARCH_STREAM,)))
         cand = draw_latents(rng, cfg.candidates, cfg.std, latent_dim, latent_scale)
         cand[0] = 0.0  # z = 0, the (−)HLC's latent: the fallback wherever nothing beats it
         self.candidates = cand.astype(np.float32)
+        self.offsets = rng.normal(0.0, cfg.refine_std, (cfg.refine_candidates, latent_dim)).astype(np.float32)
 
     def choose(self, decoder: Decoder, poses: np.ndarray, clear: bool = False) -> np.ndarray:
-        """(n, 7) EE target poses (x, y, z, qw, qx, qy, qz in H) → (n, latent_dim) latents."""
+        """(n, 7) EE target poses (x, y, z, qw, qx, qy, qz in H) → (n, latent_dim) latents, each
+        the best of the K draws, its glide checked from z = 0."""
+        n = len(poses)
+        cands = np.broadcast_to(self.candidates, (n, *self.candidates.shape))
+        return self._pick(decoder, poses, cands, np.zeros((n, cands.shape[-1]), np.float32), clear)
+
+    def refine(
+        self, decoder: Decoder, poses: np.ndarray, previous: np.ndarray, start: np.ndarray, clear: bool = False
+    ) -> np.ndarray:
+        """The search again for targets that moved: each pose's best among z = 0, its
+        ``previous`` choice and the fixed offsets around it, its glide checked from ``start``
+        (where z stands now). No offsets configured: a full search (:meth:`choose`)."""
+        if self.cfg.refine_candidates == 0:
+            return self.choose(decoder, poses, clear)
+        previous = np.asarray(previous, np.float32)
+        near = np.clip(previous[:, None] + self.offsets, -self.bound, self.bound)
+        cands = np.concatenate([np.zeros_like(previous[:, None]), previous[:, None], near], axis=1)
+        return self._pick(decoder, poses, cands, np.asarray(start, np.float32), clear)
+
+    def _pick(
+        self, decoder: Decoder, poses: np.ndarray, cands: np.ndarray, start: np.ndarray, clear: bool
+    ) -> np.ndarray:
+        """Per pose, the least torso cost among its (n, k, dim) candidates (z = 0 first) that
+        reach the target within the slacks of z = 0, keep the arm on z = 0's branch and whose
+        glide from ``start`` keeps it there too (none: z = 0)."""
         poses = np.asarray(poses, np.float32)
-        n, k = len(poses), len(self.candidates)
-        z = np.tile(self.candidates, (n, 1))
-        refs = decoder(z, np.repeat(poses, k, axis=0), clear).reshape(n, k, -1)
+        n, k, dim = cands.shape
+        refs = decoder(cands.reshape(n * k, dim), np.repeat(poses, k, axis=0), clear).reshape(n, k, -1)
         with torch.no_grad():
             fk = self.chain.pose(torch.as_tensor(refs.reshape(n * k, -1), dtype=torch.float64)).numpy()
         pos, ori = _errors(fk.reshape(n, k, -1), np.repeat(poses[:, None], k, axis=1))
@@ -141,22 +176,26 @@ class LatentSearch:
         holds &= _arm_change(refs[..., N_TORSO:], arm0) <= self.cfg.max_joint_change
         cost = np.where(holds, torso_cost(refs, self.spec), np.inf)  # z = 0 always holds
         best = np.argsort(cost, axis=1, kind="stable")[:, : self.cfg.glide_checks]  # least cost first
-        ok = np.isfinite(np.take_along_axis(cost, best, axis=1)) & self._glide_stays(decoder, poses, best, arm0, clear)
+        chosen = np.take_along_axis(cands, best[..., None], axis=1)  # (n, m, dim)
+        ok = np.isfinite(np.take_along_axis(cost, best, axis=1)) & self._glide_stays(
+            decoder, poses, chosen, start, arm0, clear
+        )
         pick = np.where(ok.any(axis=1), best[np.arange(n), ok.argmax(axis=1)], 0)
-        return self.candidates[pick].astype(np.float64)
+        return cands[np.arange(n), pick].astype(np.float64)
 
     def _glide_stays(
-        self, decoder: Decoder, poses: np.ndarray, best: np.ndarray, arm0: np.ndarray, clear: bool
+        self, decoder: Decoder, poses: np.ndarray, chosen: np.ndarray, start: np.ndarray, arm0: np.ndarray, clear: bool
     ) -> np.ndarray:
-        """(n, m): whether each candidate's glide from z = 0 keeps the decoded arm within
-        max_joint_change of z = 0's at every checked point."""
-        n, m = best.shape
+        """(n, m): whether the glide from ``start`` to each of the (n, m, dim) candidates keeps the
+        decoded arm within max_joint_change of z = 0's at every checked point."""
+        n, m, dim = chosen.shape
         p = self.cfg.glide_points
         if p == 0:
             return np.ones((n, m), bool)
-        alphas = np.arange(1, p + 1, dtype=np.float32) / (p + 1)
-        z = alphas[None, None, :, None] * self.candidates[best][:, :, None, :]  # (n, m, p, dim)
-        refs = decoder(z.reshape(n * m * p, -1), np.repeat(poses, m * p, axis=0), clear).reshape(n, m, p, -1)
+        alphas = (np.arange(1, p + 1, dtype=np.float32) / (p + 1))[None, None, :, None]
+        s = start[:, None, None, :]
+        z = s + alphas * (chosen[:, :, None, :] - s)  # (n, m, p, dim)
+        refs = decoder(z.reshape(n * m * p, dim), np.repeat(poses, m * p, axis=0), clear).reshape(n, m, p, -1)
         return np.max(_arm_change(refs[..., N_TORSO:], arm0[:, :, None]), axis=-1) <= self.cfg.max_joint_change
 
 
