@@ -56,6 +56,21 @@ def _targets(spec, n: int, seed: int) -> np.ndarray:
         return PartialChain.from_spec(spec).pose(torch.as_tensor(refs)).numpy()
 
 
+def assert_choice_holds(spec, decoder, cfg: LatentSearchConfig, z, poses, start) -> None:
+    """The checks every chosen latent passes: no more torso cost than z = 0, FK within the
+    position slack of z = 0's, the arm on z = 0's branch at the latent and along its glide."""
+    at_z, at_0 = decoder(z.astype(np.float32), poses), decoder(np.zeros_like(z, np.float32), poses)
+    assert np.all(torso_cost(at_z, spec) <= torso_cost(at_0, spec) + 1e-9)
+    chain = PartialChain.from_spec(spec)
+    with torch.no_grad():
+        fk_z, fk_0 = (chain.pose(torch.as_tensor(r, dtype=torch.float64)).numpy() for r in (at_z, at_0))
+    pos_z, pos_0 = (np.linalg.norm(fk[:, :3] - poses[:, :3], axis=-1) for fk in (fk_z, fk_0))
+    assert np.all(pos_z <= pos_0 + cfg.pos_slack + 1e-6)
+    for alpha in (0.25, 0.5, 0.75, 1.0):
+        along = decoder((start + alpha * (z - start)).astype(np.float32), poses)
+        assert np.all(np.abs(along[:, N_TORSO:] - at_0[:, N_TORSO:]) <= cfg.max_joint_change + 1e-6)
+
+
 def test_the_choice_never_costs_more_than_z0_and_reaches_the_target_as_well(smoke_stack, spec):
     knf = Knf.load(smoke_stack.knf.path, smoke_stack.root, spec)
     decoder = OnnxDecoder(knf)
@@ -67,18 +82,8 @@ def test_the_choice_never_costs_more_than_z0_and_reaches_the_target_as_well(smok
     z = search.choose(decoder, poses)
     assert z.shape == (8, knf.latent_dim) and np.any(z != 0)  # it moves off z = 0 for some
     assert np.array_equal(z, LatentSearch(spec, cfg, knf.latent_dim, LATENT_SCALE).choose(decoder, poses))
-    zero = np.zeros_like(z, dtype=np.float32)
-    at_z, at_0 = decoder(z.astype(np.float32), poses), decoder(zero, poses)
-    assert np.all(torso_cost(at_z, spec) <= torso_cost(at_0, spec) + 1e-9)
-    chain = PartialChain.from_spec(spec)
-    with torch.no_grad():
-        fk_z, fk_0 = (chain.pose(torch.as_tensor(r, dtype=torch.float64)).numpy() for r in (at_z, at_0))
-    pos_z, pos_0 = (np.linalg.norm(fk[:, :3] - poses[:, :3], axis=-1) for fk in (fk_z, fk_0))
-    assert np.all(pos_z <= pos_0 + cfg.pos_slack + 1e-6)
-    # The arm stays on z = 0's branch, at the chosen latent and along its glide from 0.
-    for alpha in (0.25, 0.5, 0.75, 1.0):
-        along = decoder((alpha * z).astype(np.float32), poses)
-        assert np.all(np.abs(along[:, N_TORSO:] - at_0[:, N_TORSO:]) <= cfg.max_joint_change + 1e-6)
+    # It reaches the target as z = 0 does, its arm on z = 0's branch along its glide from 0.
+    assert_choice_holds(spec, decoder, cfg, z, poses, np.zeros_like(z))
     # With one candidate, z = 0 alone, or with no arm change allowed, the search is the (−)HLC.
     for strict in (LatentSearchConfig(candidates=1), LatentSearchConfig(candidates=64, max_joint_change=1e-9)):
         assert np.all(LatentSearch(spec, strict, knf.latent_dim, LATENT_SCALE).choose(decoder, poses) == 0)
@@ -102,16 +107,7 @@ def test_a_re_search_stays_near_its_previous_choice_and_keeps_the_checks(smoke_s
     # Each choice is z = 0, the previous one, or within the offsets' reach of the previous one.
     reach = np.abs(search.offsets).max() + 1e-6
     assert np.all((np.abs(z - first).max(axis=1) <= reach) | np.all(z == 0, axis=1))
-    at_z, at_0 = decoder(z.astype(np.float32), moved_poses), decoder(np.zeros_like(z, np.float32), moved_poses)
-    assert np.all(torso_cost(at_z, spec) <= torso_cost(at_0, spec) + 1e-9)
-    chain = PartialChain.from_spec(spec)
-    with torch.no_grad():
-        fk_z, fk_0 = (chain.pose(torch.as_tensor(r, dtype=torch.float64)).numpy() for r in (at_z, at_0))
-    pos_z, pos_0 = (np.linalg.norm(fk[:, :3] - moved_poses[:, :3], axis=-1) for fk in (fk_z, fk_0))
-    assert np.all(pos_z <= pos_0 + cfg.pos_slack + 1e-6)
-    for alpha in (0.25, 0.5, 0.75, 1.0):
-        along = decoder((start + alpha * (z - start)).astype(np.float32), moved_poses)
-        assert np.all(np.abs(along[:, N_TORSO:] - at_0[:, N_TORSO:]) <= cfg.max_joint_change + 1e-6)
+    assert_choice_holds(spec, decoder, cfg, z, moved_poses, start)
     # The target unchanged and z standing at the previous choice, that choice is a candidate whose
     # glide is trivial: the re-search costs no more (or falls back to z = 0, when the 8 cheaper
     # candidates checked all fail their glide).
