@@ -74,7 +74,7 @@ class LatentSearchConfig:
     # A moving target searched again is searched near its previous choice (:meth:`LatentSearch.refine`):
     # among that choice, z = 0 and ``refine_candidates`` fixed offsets of std ``refine_std``
     # added to it, its glide checked from where z stands. The choice then follows the target
-    # instead of jumping across the latent space, and a re-search costs ≈ 1/6 of a full one
+    # instead of jumping across the latent space, and a re-search costs ≈ 1/5 of a full one
     # (docs/hlc.md#latent-search). 0: every search is a full one, over the K draws.
     refine_candidates: int = 64
     refine_std: float = 0.1
