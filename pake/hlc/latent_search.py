@@ -37,8 +37,13 @@ SEARCH_STREAM = 3
 
 def draw_latents(rng: np.random.Generator, count: int, std: float, dim: int, latent_scale: float) -> np.ndarray:
     """``count`` latents, N(0, std²) per coordinate, clipped into the HLC's range (Eq. 1)."""
+    return clip_latent(rng.normal(0.0, std, (count, dim)), latent_scale)
+
+
+def clip_latent(z: np.ndarray, latent_scale: float) -> np.ndarray:
+    """Latents clipped into ±LATENT_MARGIN·λ, where every draw and refinement of the search stays."""
     bound = LATENT_MARGIN * latent_scale
-    return np.clip(rng.normal(0.0, std, (count, dim)), -bound, bound)
+    return np.clip(z, -bound, bound)
 
 
 @dataclass
@@ -132,7 +137,7 @@ class LatentSearch:
     def __init__(self, spec: RobotSpec, cfg: LatentSearchConfig, latent_dim: int, latent_scale: float):
         self.spec, self.cfg = spec, cfg
         self.chain = PartialChain.from_spec(spec)
-        self.bound = LATENT_MARGIN * latent_scale
+        self.latent_scale = latent_scale
         rng = np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(SEARCH_STREAM,)))
         cand = draw_latents(rng, cfg.candidates, cfg.std, latent_dim, latent_scale)
         cand[0] = 0.0  # z = 0, the (−)HLC's latent: the fallback wherever nothing beats it
@@ -155,7 +160,7 @@ class LatentSearch:
         if self.cfg.refine_candidates == 0:
             return self.choose(decoder, poses, clear)
         previous = np.asarray(previous, np.float32)
-        near = np.clip(previous[:, None] + self.offsets, -self.bound, self.bound)
+        near = clip_latent(previous[:, None] + self.offsets, self.latent_scale)
         cands = np.concatenate([np.zeros_like(previous[:, None]), previous[:, None], near], axis=1)
         return self._pick(decoder, poses, cands, np.asarray(start, np.float32), clear)
 
