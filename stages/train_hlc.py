@@ -347,8 +347,7 @@ def _validate(cfg: HLCTrainConfig, stage: StageRun, root: Path, state: dict, spe
         cfg.validation_seed, cfg.validation_episodes, cfg.validation_episode_s, cfg.validation_settle_s
     )
     at_zero = key == selection.START
-    start = "the latent search (the HLC's prior)" if cfg.env.hlc_prior == "search" else "z = 0"
-    stage.log(f"validating {start if at_zero else f'the HLC after {key}'} on {episodes.episodes} episodes")
+    stage.log(f"validating {selection.label(key, cfg.env)} on {episodes.episodes} episodes")
     got = selection.validate(
         episodes, spec, cfg.env, root, knf_path, store_root, at_zero, max(1, cfg.hlc_ppo.n_workers)
     )
@@ -367,8 +366,9 @@ def _validate(cfg: HLCTrainConfig, stage: StageRun, root: Path, state: dict, spe
         if old != _candidate_dir(root, sel["kept"]):
             remove_dir(old)
     stage.log(
-        f"{key}: success {got['success_rate']:.1%}, falls {got['fall_rate']:.1%}, "
-        f"position {got['ee_pos']:.4f} m, orientation {got['ee_ori']:.4f} rad; kept: {sel['kept']}"
+        f"{selection.label(key, cfg.env)}: success {got['success_rate']:.1%}, falls {got['fall_rate']:.1%}, "
+        f"position {got['ee_pos']:.4f} m, orientation {got['ee_ori']:.4f} rad; "
+        f"kept: {selection.label(sel['kept'], cfg.env)}"
     )
 
 
@@ -376,7 +376,7 @@ def _candidate_dir(root: Path, key: str) -> Path:
     return root / CANDIDATES_DIR / key.replace(":", "-").replace(" ", "-")
 
 
-def _keep_selected(stage: StageRun, root: Path, state: dict) -> None:
+def _keep_selected(stage: StageRun, root: Path, state: dict, env: HLCEnvConfig) -> None:
     """Put the best validated candidate in ``hlc/`` and ``llc/``: its LLC, and its HLC or, for
     z = 0, the last HLC with its action layer at zero (deterministic action 0 in every state).
     Done once (``applied`` in the state); the candidates leave the run directory after."""
@@ -384,7 +384,7 @@ def _keep_selected(stage: StageRun, root: Path, state: dict) -> None:
     if not sel.get("applied"):
         kept = _candidate_dir(root, sel["kept"])
         recover_dir(kept)
-        stage.log(f"keeping {sel['kept']} (validation: {sel['scores'][sel['kept']]})")
+        stage.log(f"keeping {selection.label(sel['kept'], env)} (validation: {sel['scores'][sel['kept']]})")
         for part in ("llc", "hlc"):
             if (kept / part).is_dir():
                 tmp = root / f"{part}.tmp"
@@ -452,7 +452,7 @@ def run(
                     summaries[part] = _half_phase(cfg, stage, root, state, phase, part, env_fn, progress)
             validate(f"phase {phase + 1}")  # the HLC and LLC this phase leaves
     if cfg.validation_episodes:
-        _keep_selected(stage, root, state)
+        _keep_selected(stage, root, state, cfg.env)
     metrics = {
         # HLC steps are ``decimation`` LLC steps each; counted here in LLC (simulation) steps.
         "env_steps": simulation_steps(cfg),

@@ -357,6 +357,15 @@ def test_selection_prefers_more_successes_then_a_lower_position_error():
         train_hlc.HLCTrainConfig(ablation=True, validation_episodes=4).validate()
 
 
+def test_a_log_names_the_start_by_what_it_runs():
+    """The start keeps its key in the artifact's selection whatever it runs; a log names it."""
+    from pake.hlc.selection import START, label
+
+    assert label(START, HLCEnvConfig()) == "z = 0"
+    assert label(START, HLCEnvConfig(hlc_prior="search")) == "the latent search (the HLC's prior)"
+    assert label("phase 2", HLCEnvConfig(hlc_prior="search")) == "the HLC after phase 2"
+
+
 def test_a_protocols_timing_replaces_a_methods_own_and_leaves_it_unchanged():
     """Validation and `pake evaluate` run a method in its own env with the protocol's clock."""
     from pake.eval.episodes import with_timing

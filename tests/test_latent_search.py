@@ -304,7 +304,8 @@ def test_an_hlc_on_the_search_prior_trains_validates_its_start_and_evaluates(smo
     sets = ("env.hlc_prior=search", "env.latent_search.candidates=16", "validation_episodes=2")
     art = train_hlc.run(smoke_opts(root, *sets), knf, llc, ablation_ref=ablation.id)
     assert art.config["env"]["hlc_prior"] == "search" and not art.verify()
-    assert "latent search" in (art.path / "log.txt").read_text()  # its start, validated
+    log = (art.path / "log.txt").read_text()
+    assert "validating the latent search" in log and "z=0:" not in log  # its start, validated and named so
     selection = json.loads((art.path / train_hlc.STATE_FILE).read_text())["selection"]
     assert set(selection["scores"]) == {"z=0", "phase 1"}
     report = evaluate.run(smoke_opts(root), method_flags=[f"PAKE={art.id}", f"(-)HLC={ablation.id}"])

@@ -24,7 +24,7 @@ from pake.eval.methods import MethodInputs
 from pake.hlc.env import HLCEnvConfig
 from pake.robot import RobotSpec
 
-START = "z=0"  # the candidate before any HLC training
+START = "z=0"  # the candidate before any HLC training (the key of the artifact's metrics.selection)
 VALIDATION_SEED = 7  # neither Table I's seed (0) nor eval-llc's (1)
 
 
@@ -37,6 +37,14 @@ class ValidationEpisodes:
     episode_s: float = EPISODE_S
     settle_s: float = SETTLE_S
     targets: str = "fixed"
+
+
+def label(key: str, env: HLCEnvConfig) -> str:
+    """How a log names candidate ``key``: the start is the latent search with
+    ``env.hlc_prior="search"`` (keyed START all the same), otherwise z = 0."""
+    if key != START:
+        return f"the HLC after {key}"
+    return "the latent search (the HLC's prior)" if env.hlc_prior == "search" else "z = 0"
 
 
 def score(records: list[dict]) -> dict[str, float]:
