@@ -26,7 +26,8 @@ def export(
     artifacts_dir: o.ArtifactsDir = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print deploy.json on stdout.")] = False,
 ) -> None:
-    """Export the deployed stack as ONNX: hlc.onnx, knf_decoder.onnx, llc.onnx and deploy.json.
+    """Export the deployed stack as ONNX: hlc.onnx, knf_decoder.onnx, llc.onnx and deploy.json
+    (and latent_search.onnx, latent_refine.onnx for an HLC on the latent search).
 
     Observation normalisation, action clips, the latent map and the leg-target offsets are inside
     the graphs; deploy.json gives the observation layout, rates, joint order and artifact hashes.

@@ -20,8 +20,10 @@ from rich.console import Console
 
 from pake.bench.deploy import step_functions, untrained_stack
 from pake.bench.report import emit
-from pake.deploy.export import DEPLOY_JSON, GRAPHS, export, load_stack, random_inputs, verify
+from pake.deploy.export import DEPLOY_JSON, GRAPHS, export, load_stack, random_inputs, verify, verify_search_graphs
+from pake.deploy.search_graph import SEARCH_GRAPHS
 from pake.knf.decode import MODEL_FILE
+from pake.onnx_graph import session
 from pake.rl.policy_io import POLICY_FILES, read_meta
 
 TOL = 1e-5
@@ -146,7 +148,6 @@ def test_cli_refuses_bad_input(exported, tmp_path, monkeypatch, capsys):
     ("setting", "says"),
     [
         ("env.knf_clearance=true", "no clearance"),  # the exported KNF decoder has no clearance step
-        ("env.hlc_prior=search", "latent search"),  # nor a latent search for the HLC to act around
     ],
 )
 def test_an_hlc_the_exported_graphs_cannot_carry_is_refused(exported, tmp_path, monkeypatch, capsys, setting, says):
@@ -159,6 +160,29 @@ def test_an_hlc_the_exported_graphs_cannot_carry_is_refused(exported, tmp_path, 
     )
     assert code == 1 and error_line(err, setting.split("=")[0], says)
     assert not (tmp_path / "c").exists()
+
+
+def test_an_hlc_on_the_latent_search_exports_the_search_that_picks_as_pakes_does(exported, tmp_path):
+    """Its two search graphs pick the latent pake's LatentSearch picks (full search and refine),
+    on targets where the search picks other than z = 0, batched as row by row; deploy.json says
+    how the loop calls them."""
+    root, knf, llc = exported["root"], exported["knf"], exported["llc"]
+    policies = {f"{d}/{f}": (exported["hlc"].path / d / f).read_bytes() for d in ("hlc", "llc") for f in POLICY_FILES}
+    art = fake(root, "hlc", "env.hlc_prior=search", inputs={"knf": knf, "llc": llc}, files=policies)
+    stack = load_stack(art.id, root)
+    desc = export(stack, tmp_path / "out", check_rows=32)
+    assert set(desc["graphs"]) == {*GRAPHS, *SEARCH_GRAPHS}
+    check = desc["check"]["search"]
+    assert check["latent_search.same_choice"] == check["latent_refine.same_choice"] == 1.0, check
+    assert check["latent_search.not_zero"] > 0.2, check  # the search moves most targets off z = 0
+    more = verify_search_graphs(stack, tmp_path / "out", rows=64, seed=3)
+    assert more["latent_search.same_choice"] == more["latent_refine.same_choice"] == 1.0, more
+    graph = session(tmp_path / "out" / "latent_search.onnx")
+    poses = random_inputs(stack, 8, np.random.default_rng(4))["ee_target"]
+    rows = np.concatenate([graph.run(None, {"ee_target": p[None]})[0] for p in poses])
+    assert np.array_equal(rows, graph.run(None, {"ee_target": poses})[0])
+    assert desc["latent_search"]["gain"] == pytest.approx(0.1)  # 20 ms HLC step, τ = 0.2 s
+    assert desc["actions"]["hlc"]["prior"] == "search" and any("latent_refine" in line for line in desc["loop"])
 
 
 def test_a_shipped_hlc_and_its_knf_are_found_in_pretrained(exported, tmp_path):

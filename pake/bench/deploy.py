@@ -161,6 +161,10 @@ def _measure(stack: Stack, graph_dir: Path, steps: int, rounds: int) -> dict[str
         "knf_decoder": {"latent": np.zeros((1, stack.knf.latent_dim), np.float32), "ee_target": poses[:1]},
         "llc": {"observation": obs[:1]},
     }
+    if stack.search is not None:  # an HLC on the latent search: its two graphs, called per target
+        z0 = np.zeros((1, stack.knf.latent_dim), np.float32)
+        feeds["latent_search"] = {"ee_target": poses[:1]}
+        feeds["latent_refine"] = {"ee_target": poses[:1], "previous": z0, "start": z0}
     for name, feed in feeds.items():
         sess = session(graph_dir / f"{name}.onnx")
         _lap(lambda i, sess=sess, feed=feed: sess.run(None, feed), 20)

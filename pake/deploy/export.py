@@ -10,7 +10,9 @@ the LLC acts (:class:`pake.hlc.env.SystemEnv`). A combined graph would have to r
 either way. With one graph per network, each graph matches one object of the torch path
 (:class:`~pake.rl.frozen.FrozenPolicy` and :meth:`~pake.knf.decode.Knf.decode`), and
 tests/test_export.py compares each pair. The KNF decoder graph is also what the system env runs
-in training and evaluation (pake/knf/onnx_decoder.py), traced there in memory.
+in training and evaluation (pake/knf/onnx_decoder.py), traced there in memory. An HLC on the
+latent search (``env.hlc_prior="search"``) acts around the latent the search picks per EE target,
+so its export adds the search's two graphs (pake/deploy/search_graph.py).
 
 The policy graphs take the raw observation: the saved normaliser is inside them, computed in
 float64 exactly as :class:`~pake.rl.policy_io.ObsNormalizer` computes it, followed by the clip
@@ -35,10 +37,12 @@ from torch import nn
 from pake.artifacts import Artifact, ArtifactStore
 from pake.artifacts.atomic import write_atomic
 from pake.config import from_dict
+from pake.deploy.search_graph import SEARCH_GRAPHS, RefineGraph, SearchGraph, verify_search
 from pake.errors import PakeError
-from pake.hlc.env import HLCEnvConfig, latent_from_action
+from pake.hlc.env import HLCEnvConfig, env_latent_search, latent_from_action
+from pake.hlc.latent_search import LatentSearch, follow_gain
 from pake.knf.decode import MODEL_FILE, Knf
-from pake.knf.onnx_decoder import KnfDecoderGraph
+from pake.knf.onnx_decoder import KnfDecoderGraph, OnnxDecoder
 from pake.llc.env import leg_targets
 from pake.mdp.observations import Block, ObservationBuilder
 from pake.onnx_graph import OPSET, export_graph, session
@@ -108,6 +112,8 @@ class Stack:
     llc: FrozenPolicy
     knf: Knf
     sources: dict = field(default_factory=dict)
+    # The latent search the HLC acts around (env.hlc_prior="search"), exported as two more graphs.
+    search: LatentSearch | None = None
 
     def blocks(self) -> list[Block]:
         """The actor observation's blocks, in order (pake/mdp/observations.py)."""
@@ -132,9 +138,10 @@ class Stack:
         raise KeyError(name)
 
     def graphs(self) -> dict[str, Graph]:
+        """The network graphs (GRAPHS), and the search's (SEARCH_GRAPHS) where the HLC acts around it."""
         nominal = torch.as_tensor(self.spec.nominal_legs, dtype=torch.float32)
         n_obs, n_z, n_legs = self.obs_size(), self.knf.latent_dim, len(self.spec.legs)
-        return {
+        graphs = {
             "hlc": Graph(
                 PolicyGraph(self.hlc, functools.partial(latent_from_action, cfg=self.env)),
                 {"observation": n_obs},
@@ -153,6 +160,18 @@ class Stack:
                 "LLC actor: leg PD targets = offset + scale · clip(action)",
             ),
         }
+        if self.search is not None:
+            graphs["latent_search"] = Graph(
+                SearchGraph(self.search, self.knf),
+                *SearchGraph.io(self.knf),
+                "latent search of an episode's first EE target: the fixed draws' least torso cost, glide from z = 0",
+            )
+            graphs["latent_refine"] = Graph(
+                RefineGraph(self.search, self.knf),
+                *RefineGraph.io(self.knf),
+                "latent search again for a moved EE target: z = 0, previous and the offsets around it, glide from start",
+            )
+        return graphs
 
 
 def load_stack(ref: str, artifacts_dir: str | Path) -> Stack:
@@ -174,11 +193,6 @@ def load_stack(ref: str, artifacts_dir: str | Path) -> Stack:
             f"--hlc {ref}: trained with env.knf_clearance=true; the exported KNF decoder has no clearance "
             "step (pake/knf/clearance.py), so the deployed stack would not be the trained one"
         )
-    if env.hlc_prior != "zero":
-        raise PakeError(
-            f"--hlc {ref}: its HLC acts around the latent search (env.hlc_prior={env.hlc_prior!r}), which the "
-            "exported graphs do not carry (pake/hlc/latent_search.py), so the deployed stack would not be the trained one"
-        )
     where = f"knf {knf_art.id}"
     knf = Knf.from_state(Knf.read_state(knf_art.path / MODEL_FILE, where), spec, where)
     files = [f"{d}/{f}" for d in (HLC_DIR, LLC_DIR) for f in POLICY_FILES]
@@ -187,7 +201,9 @@ def load_stack(ref: str, artifacts_dir: str | Path) -> Stack:
         "knf": _record(knf_art, [MODEL_FILE]),
         "llc_pretrained": hlc.manifest["inputs"].get("llc"),  # what the fine-tuned LLC started from
     }
-    return Stack(spec, env, FrozenPolicy.load(hlc.path / HLC_DIR), FrozenPolicy.load(hlc.path / LLC_DIR), knf, sources)
+    search = env_latent_search(spec, env, knf) if env.hlc_prior == "search" else None
+    hlc_policy, llc_policy = FrozenPolicy.load(hlc.path / HLC_DIR), FrozenPolicy.load(hlc.path / LLC_DIR)
+    return Stack(spec, env, hlc_policy, llc_policy, knf, sources, search)
 
 
 def _knf_of(store: ArtifactStore, hlc: Artifact, spec: RobotSpec) -> Artifact:
@@ -223,7 +239,12 @@ def export(stack: Stack, out: Path, check_rows: int = 256) -> dict:
         export_graph(g.module, g.inputs, list(g.outputs), path)
         onnx.checker.check_model(str(path), full_check=True)  # well-formed, and its shapes infer
         hashes[name] = hashlib.sha256(path.read_bytes()).hexdigest()
-    check = {"rows": check_rows, "max_abs_diff": verify(stack, out, check_rows)}
+    check: dict = {"rows": check_rows, "max_abs_diff": verify(stack, out, check_rows)}
+    if stack.search is not None:
+        check["search"] = {
+            **verify_search_graphs(stack, out, check_rows),
+            "against": "the system env's LatentSearch (choose, refine) on its ONNX decoder",
+        }
     description = describe(stack, graphs, hashes, check)
     write_atomic(out / DEPLOY_JSON, json.dumps(description, indent=1) + "\n")
     return description
@@ -288,6 +309,16 @@ def verify(stack: Stack, graph_dir: Path, rows: int, seed: int = 0) -> dict[str,
     return {k: float(np.max(np.abs(got[k] - want[k]))) for k in want}
 
 
+def verify_search_graphs(stack: Stack, graph_dir: Path, rows: int, seed: int = 0) -> dict[str, float]:
+    """The search graphs against the system env's latent search (on its ONNX decoder), on
+    ``rows`` reachable EE targets: the share of the same choices and the largest |Δz|."""
+    assert stack.search is not None
+    rng = np.random.default_rng(seed)
+    targets = random_inputs(stack, rows, rng)["ee_target"]
+    sessions = {name: session(Path(graph_dir) / f"{name}.onnx") for name in SEARCH_GRAPHS}
+    return verify_search(stack.search, OnnxDecoder(stack.knf), sessions, targets, rng)
+
+
 def describe(stack: Stack, graphs: dict[str, Graph], hashes: dict[str, str], check: dict) -> dict:
     """``deploy.json``: the graphs, the observation layout, rates, action maps, joints, provenance."""
     spec, env = stack.spec, stack.env
@@ -343,7 +374,8 @@ def describe(stack: Stack, graphs: dict[str, Graph], hashes: dict[str, str], che
             "arm_kd": [float(v) for v in spec.arm_kd],
             "arm_gravity_compensation": spec.arm_gravity_compensation,
         },
-        "loop": LOOP,
+        "loop": LOOP if stack.search is None else SEARCH_LOOP + LOOP[1:],
+        **({"latent_search": _latent_search(stack)} if stack.search is not None else {}),
     }
 
 
@@ -355,6 +387,35 @@ LOOP = [
     "leg PD targets = llc(observation).leg_targets; arm PD targets = reference[3:]",
     "after the control step: push the new frames into the histories, and llc(observation).action into action_history",
 ]
+
+
+# With env.hlc_prior="search" (the system env's _choose_latents and _searched, pake/hlc/env.py):
+SEARCH_LOOP = [
+    "at an episode's start: z_prior = 0, and no EE target searched yet",
+    "every hlc_decimation-th LLC step, the search first: with no target searched this episode, z_search = "
+    "latent_search(ee_target); else, if the EE target moved more than latent_search.research_distance_m or turned "
+    "more than latent_search.research_angle_rad from the last one searched, z_search = latent_refine(ee_target, "
+    "previous=z_search, start=z_prior); remember the target searched",
+    "then z_prior = z_prior + latent_search.gain * (z_search - z_prior), and latent = clip(z_prior + "
+    "hlc(observation).latent, -latent_scale, latent_scale), from the observation the last step left",
+]
+
+
+def _latent_search(stack: Stack) -> dict:
+    """How the search graphs are called: when, and the low-pass z follows them through."""
+    assert stack.search is not None
+    cfg, env = stack.search.cfg, stack.env
+    hlc_dt = env.decimation * env.llc.world.control_dt
+    return {
+        "graphs": list(SEARCH_GRAPHS),
+        "research_distance_m": cfg.research_distance,
+        "research_angle_rad": cfg.research_angle,
+        "time_constant_s": cfg.time_constant,
+        "gain": follow_gain(hlc_dt, cfg.time_constant),  # of the low-pass, per HLC step
+        "candidates": cfg.candidates,
+        "refine_candidates": cfg.refine_candidates,
+        "what": "not the paper's: the HLC's latent is a residual on the searched one (docs/hlc.md)",
+    }
 
 
 def _observation(stack: Stack) -> dict:
@@ -382,6 +443,7 @@ def _actions(stack: Stack) -> dict:
             "clip": env.action_clip,
             "latent_scale": env.latent_scale,
             "latent": "latent_scale * tanh(clip(action, -clip, clip)), in the graph",
+            "prior": env.hlc_prior,  # "search": the latent is a residual on the search's (loop)
         },
         "llc": {
             "joints": list(spec.legs),

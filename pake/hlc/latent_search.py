@@ -112,8 +112,12 @@ def follow(z: np.ndarray, target: np.ndarray, dt: float, time_constant: float) -
     """One step of z's low-pass toward ``target`` (forward Euler, gain dt/τ): z moves without
     jumps. The KNF decodes the same EE target at every z on the way; only the searched latent
     itself was checked to reach it within the slacks."""
-    gain = 1.0 if time_constant <= dt else dt / time_constant
-    return z + gain * (target - z)
+    return z + follow_gain(dt, time_constant) * (target - z)
+
+
+def follow_gain(dt: float, time_constant: float) -> float:
+    """The low-pass's gain per step of ``dt``: dt/τ, at most 1 (τ = 0: at once)."""
+    return 1.0 if time_constant <= dt else dt / time_constant
 
 
 def _errors(poses: np.ndarray, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
