@@ -183,6 +183,14 @@ def test_an_hlc_on_the_latent_search_exports_the_search_that_picks_as_pakes_does
     assert np.array_equal(rows, graph.run(None, {"ee_target": poses})[0])
     assert desc["latent_search"]["gain"] == pytest.approx(0.1)  # 20 ms HLC step, τ = 0.2 s
     assert desc["actions"]["hlc"]["prior"] == "search" and any("latent_refine" in line for line in desc["loop"])
+    # Without refine offsets a moved target is searched in full again: no refine graph.
+    full = fake(root, "hlc", "env.hlc_prior=search", "env.latent_search.refine_candidates=0",
+                inputs={"knf": knf, "llc": llc}, files=policies)  # fmt: skip
+    desc = export(load_stack(full.id, root), tmp_path / "full", check_rows=8)
+    assert (
+        set(desc["graphs"]) == {*GRAPHS, "latent_search"} and desc["check"]["search"]["latent_search.same_choice"] == 1
+    )
+    assert not any("latent_refine" in line for line in desc["loop"])
 
 
 def test_a_shipped_hlc_and_its_knf_are_found_in_pretrained(exported, tmp_path):

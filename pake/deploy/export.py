@@ -37,7 +37,7 @@ from torch import nn
 from pake.artifacts import Artifact, ArtifactStore
 from pake.artifacts.atomic import write_atomic
 from pake.config import from_dict
-from pake.deploy.search_graph import SEARCH_GRAPHS, RefineGraph, SearchGraph, verify_search
+from pake.deploy.search_graph import RefineGraph, SearchGraph, search_graphs, verify_search
 from pake.errors import PakeError
 from pake.hlc.env import HLCEnvConfig, env_latent_search, latent_from_action
 from pake.hlc.latent_search import LatentSearch, follow_gain
@@ -138,7 +138,7 @@ class Stack:
         raise KeyError(name)
 
     def graphs(self) -> dict[str, Graph]:
-        """The network graphs (GRAPHS), and the search's (SEARCH_GRAPHS) where the HLC acts around it."""
+        """The network graphs (GRAPHS), and the search's (:func:`search_graphs`) where the HLC acts around it."""
         nominal = torch.as_tensor(self.spec.nominal_legs, dtype=torch.float32)
         n_obs, n_z, n_legs = self.obs_size(), self.knf.latent_dim, len(self.spec.legs)
         graphs = {
@@ -166,6 +166,7 @@ class Stack:
                 *SearchGraph.io(self.knf),
                 "latent search of an episode's first EE target: the fixed draws' least torso cost, glide from z = 0",
             )
+        if self.search is not None and "latent_refine" in search_graphs(self.search):
             graphs["latent_refine"] = Graph(
                 RefineGraph(self.search, self.knf),
                 *RefineGraph.io(self.knf),
@@ -315,7 +316,7 @@ def verify_search_graphs(stack: Stack, graph_dir: Path, rows: int, seed: int = 0
     assert stack.search is not None
     rng = np.random.default_rng(seed)
     targets = random_inputs(stack, rows, rng)["ee_target"]
-    sessions = {name: session(Path(graph_dir) / f"{name}.onnx") for name in SEARCH_GRAPHS}
+    sessions = {name: session(Path(graph_dir) / f"{name}.onnx") for name in search_graphs(stack.search)}
     return verify_search(stack.search, OnnxDecoder(stack.knf), sessions, targets, rng)
 
 
@@ -374,7 +375,7 @@ def describe(stack: Stack, graphs: dict[str, Graph], hashes: dict[str, str], che
             "arm_kd": [float(v) for v in spec.arm_kd],
             "arm_gravity_compensation": spec.arm_gravity_compensation,
         },
-        "loop": LOOP if stack.search is None else SEARCH_LOOP + LOOP[1:],
+        "loop": LOOP if stack.search is None else _search_loop(stack.search) + LOOP[1:],
         **({"latent_search": _latent_search(stack)} if stack.search is not None else {}),
     }
 
@@ -389,16 +390,21 @@ LOOP = [
 ]
 
 
-# With env.hlc_prior="search" (the system env's _choose_latents and _searched, pake/hlc/env.py):
-SEARCH_LOOP = [
-    "at an episode's start: z_prior = 0, and no EE target searched yet",
-    "every hlc_decimation-th LLC step, the search first: with no target searched this episode, z_search = "
-    "latent_search(ee_target); else, if the EE target moved more than latent_search.research_distance_m or turned "
-    "more than latent_search.research_angle_rad from the last one searched, z_search = latent_refine(ee_target, "
-    "previous=z_search, start=z_prior); remember the target searched",
-    "then z_prior = z_prior + latent_search.gain * (z_search - z_prior), and latent = clip(z_prior + "
-    "hlc(observation).latent, -latent_scale, latent_scale), from the observation the last step left",
-]
+def _search_loop(search: LatentSearch) -> list[str]:
+    """The HLC's turn with env.hlc_prior="search" (the system env's _choose_latents and _searched,
+    pake/hlc/env.py), in words."""
+    again = "latent_refine(ee_target, previous=z_search, start=z_prior)"
+    if "latent_refine" not in search_graphs(search):
+        again = "latent_search(ee_target)"
+    return [
+        "at an episode's start: z_prior = 0, and no EE target searched yet",
+        "every hlc_decimation-th LLC step, the search first: with no target searched this episode, z_search = "
+        "latent_search(ee_target); else, if the EE target moved more than latent_search.research_distance_m or "
+        f"turned more than latent_search.research_angle_rad from the last one searched, z_search = {again}; "
+        "remember the target searched",
+        "then z_prior = z_prior + latent_search.gain * (z_search - z_prior), and latent = clip(z_prior + "
+        "hlc(observation).latent, -latent_scale, latent_scale), from the observation the last step left",
+    ]
 
 
 def _latent_search(stack: Stack) -> dict:
@@ -407,7 +413,7 @@ def _latent_search(stack: Stack) -> dict:
     cfg, env = stack.search.cfg, stack.env
     hlc_dt = env.decimation * env.llc.world.control_dt
     return {
-        "graphs": list(SEARCH_GRAPHS),
+        "graphs": list(search_graphs(stack.search)),
         "research_distance_m": cfg.research_distance,
         "research_angle_rad": cfg.research_angle,
         "time_constant_s": cfg.time_constant,

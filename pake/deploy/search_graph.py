@@ -31,6 +31,12 @@ from pake.mdp.commands import N_TORSO
 SEARCH_GRAPHS = ("latent_search", "latent_refine")
 
 
+def search_graphs(search: LatentSearch) -> tuple[str, ...]:
+    """The graphs a search exports: with ``refine_candidates=0`` a moved target gets a full
+    search again (:meth:`LatentSearch.refine`), so there is no refine graph."""
+    return SEARCH_GRAPHS if search.cfg.refine_candidates else SEARCH_GRAPHS[:1]
+
+
 class _Selection(nn.Module):
     """``LatentSearch._pick`` on torch tensors: per target, the least torso cost among its
     candidates that reach it within the slacks of z = 0 (candidate 0), keep the arm within
@@ -154,12 +160,15 @@ def verify_search(
     targets = np.asarray(targets, np.float32)
     want = search.choose(decoder, targets)
     (got,) = sessions["latent_search"].run(None, {"ee_target": targets})
-    start = (rng.uniform(size=(len(targets), 1)) * want).astype(np.float32)
-    previous = want.astype(np.float32)
-    want_r = search.refine(decoder, targets, previous, start)
-    (got_r,) = sessions["latent_refine"].run(None, {"ee_target": targets, "previous": previous, "start": start})
+    pairs = [("latent_search", want, got)]
+    if "latent_refine" in sessions:
+        start = (rng.uniform(size=(len(targets), 1)) * want).astype(np.float32)
+        previous = want.astype(np.float32)
+        want_r = search.refine(decoder, targets, previous, start)
+        feeds = {"ee_target": targets, "previous": previous, "start": start}
+        pairs.append(("latent_refine", want_r, sessions["latent_refine"].run(None, feeds)[0]))
     out = {"latent_search.not_zero": float(np.mean(np.abs(want).max(axis=-1) > 0.0))}  # a check worth its name
-    for name, w, g in (("latent_search", want, got), ("latent_refine", want_r, got_r)):
+    for name, w, g in pairs:
         diff = np.abs(np.asarray(g, np.float64) - w).max(axis=-1)
         out[f"{name}.same_choice"] = float(np.mean(diff == 0.0))
         out[f"{name}.max_abs_diff"] = float(diff.max())
