@@ -183,14 +183,28 @@ def test_an_hlc_on_the_latent_search_exports_the_search_that_picks_as_pakes_does
     assert np.array_equal(rows, graph.run(None, {"ee_target": poses})[0])
     assert desc["latent_search"]["gain"] == pytest.approx(0.1)  # 20 ms HLC step, τ = 0.2 s
     assert desc["actions"]["hlc"]["prior"] == "search" and any("latent_refine" in line for line in desc["loop"])
-    # Without refine offsets a moved target is searched in full again: no refine graph.
-    full = fake(root, "hlc", "env.hlc_prior=search", "env.latent_search.refine_candidates=0",
-                inputs={"knf": knf, "llc": llc}, files=policies)  # fmt: skip
-    desc = export(load_stack(full.id, root), tmp_path / "full", check_rows=8)
-    assert (
-        set(desc["graphs"]) == {*GRAPHS, "latent_search"} and desc["check"]["search"]["latent_search.same_choice"] == 1
-    )
-    assert not any("latent_refine" in line for line in desc["loop"])
+
+
+@pytest.mark.parametrize(
+    ("setting", "refine_inputs"),
+    [
+        ("env.latent_search.refine_candidates=0", None),  # a moved target gets a full search: no refine graph
+        ("env.latent_search.glide_points=0", {"ee_target", "previous"}),  # no glide checked: no start
+        ("env.latent_search.glide_checks=600", {"ee_target", "previous", "start"}),  # more than the candidates
+    ],
+)
+def test_the_search_exports_under_each_setting_that_shapes_its_graphs(exported, tmp_path, setting, refine_inputs):
+    root, knf, llc = exported["root"], exported["knf"], exported["llc"]
+    policies = {f"{d}/{f}": (exported["hlc"].path / d / f).read_bytes() for d in ("hlc", "llc") for f in POLICY_FILES}
+    art = fake(root, "hlc", "env.hlc_prior=search", setting, inputs={"knf": knf, "llc": llc}, files=policies)
+    desc = export(load_stack(art.id, root), tmp_path / "out", check_rows=8)
+    check = desc["check"]["search"]
+    assert all(v == 1.0 for k, v in check.items() if k.endswith("same_choice")), check
+    if refine_inputs is None:
+        assert set(desc["graphs"]) == {*GRAPHS, "latent_search"}
+        assert not any("latent_refine" in line for line in desc["loop"])
+    else:
+        assert set(desc["graphs"]["latent_refine"]["inputs"]) == refine_inputs
 
 
 def test_a_shipped_hlc_and_its_knf_are_found_in_pretrained(exported, tmp_path):

@@ -169,7 +169,7 @@ class Stack:
         if self.search is not None and "latent_refine" in search_graphs(self.search):
             graphs["latent_refine"] = Graph(
                 RefineGraph(self.search, self.knf),
-                *RefineGraph.io(self.knf),
+                *RefineGraph.io(self.knf, self.search),
                 "latent search again for a moved EE target: z = 0, previous and the offsets around it, glide from start",
             )
         return graphs
@@ -394,6 +394,8 @@ def _search_loop(search: LatentSearch) -> list[str]:
     """The HLC's turn with env.hlc_prior="search" (the system env's _choose_latents and _searched,
     pake/hlc/env.py), in words."""
     again = "latent_refine(ee_target, previous=z_search, start=z_prior)"
+    if not search.cfg.glide_points:  # no glide checked: the refine graph takes no start
+        again = "latent_refine(ee_target, previous=z_search)"
     if "latent_refine" not in search_graphs(search):
         again = "latent_search(ee_target)"
     return [

@@ -10,7 +10,8 @@ decoder, the partial chain's FK and the draws as constants, so the robot runs th
 pake. The selection is written here in torch, step for step what ``LatentSearch._pick`` does in
 NumPy (float32 decodes, float64 FK and errors, the least cost first with ties to the lower
 index; the orientation slack compared in cosine space); ``pake export`` checks that both choose
-the same latents (:func:`verify_search`).
+the same latents (:func:`verify_search`). Where they could differ is a candidate within float64
+rounding of a slack.
 """
 
 from __future__ import annotations
@@ -71,7 +72,10 @@ class _Selection(nn.Module):
         fk = self.chain.pose(refs.reshape(-1, refs.shape[-1]).double()).reshape(-1, k, POSE_DIM)
         target = poses.double()[:, None, :]
         pos = torch.linalg.vector_norm(fk[..., :3] - target[..., :3], dim=-1)
-        trace = (quat_to_matrix(target[..., 3:]) * quat_to_matrix(fk[..., 3:])).sum(dim=(-2, -1))
+        # Unnormalised, as LatentSearch's _errors takes them: a float32 target's |q| is 1 within
+        # 4e-8, which normalising would turn into up to 2e-4 rad of orientation error.
+        rot = quat_to_matrix(target[..., 3:], normalise=False) * quat_to_matrix(fk[..., 3:], normalise=False)
+        trace = rot.sum(dim=(-2, -1))
         arm0 = refs[:, :1, N_TORSO:]
         holds = (pos <= pos[:, :1] + self.pos_slack) & self._turns_within(torch.clamp((trace - 1.0) / 2.0, -1.0, 1.0))
         holds = holds & (_arm_change(refs[..., N_TORSO:], arm0) <= self.max_joint_change)
@@ -90,6 +94,8 @@ class _Selection(nn.Module):
         errors, z = 0's first, in cosine space: ONNX Runtime has no float64 arccos, and float32's
         loses ≈ 3e-4 rad near 0. With θ₀ + slack ≥ π every candidate holds; else the bound is
         cos(θ₀ + slack) = c₀·cos(slack) − sin(θ₀)·sin(slack)."""
+        if self.ori_slack >= math.pi:  # no turn exceeds π
+            return torch.ones_like(c, dtype=torch.bool)
         c0 = c[:, :1]
         cos_s, sin_s = math.cos(self.ori_slack), math.sin(self.ori_slack)
         bound = c0 * cos_s - torch.sqrt(torch.clamp(1.0 - c0 * c0, min=0.0)) * sin_s
@@ -141,14 +147,29 @@ class RefineGraph(nn.Module):
         self.register_buffer("offsets", torch.as_tensor(search.offsets))
         self.bound = LATENT_MARGIN * search.latent_scale  # clip_latent's range
 
-    def forward(self, ee_target: torch.Tensor, previous: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, ee_target: torch.Tensor, previous: torch.Tensor, start: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        if start is None:  # glide_points=0: nothing reads it (io)
+            start = torch.zeros_like(previous)
         near = torch.clamp(previous[:, None] + self.offsets[None], -self.bound, self.bound)
         cands = torch.cat([torch.zeros_like(previous[:, None]), previous[:, None], near], dim=1)
         return self.select(ee_target, cands, start)
 
     @staticmethod
-    def io(knf: Knf) -> tuple[dict[str, int], dict[str, int]]:
-        return {"ee_target": POSE_DIM, "previous": knf.latent_dim, "start": knf.latent_dim}, {"latent": knf.latent_dim}
+    def io(knf: Knf, search: LatentSearch) -> tuple[dict[str, int], dict[str, int]]:
+        """Without glide checks (``glide_points=0``) the pick does not depend on ``start``, and the
+        graph has no such input."""
+        inputs = {"ee_target": POSE_DIM, "previous": knf.latent_dim}
+        if search.cfg.glide_points:
+            inputs["start"] = knf.latent_dim
+        return inputs, {"latent": knf.latent_dim}
+
+
+def feeds_of(sess, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The ``feeds`` that ONNX Runtime session ``sess`` takes (a refine graph may have no ``start``)."""
+    names = {i.name for i in sess.get_inputs()}
+    return {k: v for k, v in feeds.items() if k in names}
 
 
 def verify_search(
@@ -166,7 +187,8 @@ def verify_search(
         previous = want.astype(np.float32)
         want_r = search.refine(decoder, targets, previous, start)
         feeds = {"ee_target": targets, "previous": previous, "start": start}
-        pairs.append(("latent_refine", want_r, sessions["latent_refine"].run(None, feeds)[0]))
+        refine = sessions["latent_refine"]
+        pairs.append(("latent_refine", want_r, refine.run(None, feeds_of(refine, feeds))[0]))
     out = {"latent_search.not_zero": float(np.mean(np.abs(want).max(axis=-1) > 0.0))}  # a check worth its name
     for name, w, g in pairs:
         diff = np.abs(np.asarray(g, np.float64) - w).max(axis=-1)

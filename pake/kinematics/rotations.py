@@ -50,9 +50,11 @@ def quat_from_entries(r00, r01, r02, r10, r11, r12, r20, r21, r22) -> torch.Tens
     return canonical_quat(q)
 
 
-def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
-    """(…, 4) quaternions (w, x, y, z), not necessarily unit → (…, 3, 3) rotation matrices."""
-    q = q / q.norm(dim=-1, keepdim=True)
+def quat_to_matrix(q: torch.Tensor, normalise: bool = True) -> torch.Tensor:
+    """(…, 4) quaternions (w, x, y, z), not necessarily unit → (…, 3, 3) rotation matrices;
+    ``normalise=False`` takes them as unit, as NumPy's ``quat_wxyz_to_matrix`` does."""
+    if normalise:
+        q = q / q.norm(dim=-1, keepdim=True)
     w, x, y, z = q.unbind(-1)
     rows = (
         (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
