@@ -134,12 +134,23 @@ def artifacts_ship(
     after; its TensorBoard logs (tb/) are left out where a learning-curve CSV holds their scalars,
     and so is the policies' training state unless --with-training (both optional parts: the copy
     verifies whole without them).
-    Stages then install it by its id (docs/artifacts.md#shipped-artifacts)."""
+    Stages then install it by its id (docs/artifacts.md#shipped-artifacts).
+
+    A partial run (its .partial-<id> directory, even while it trains) ships whole but for tb/,
+    to --to artifacts/pretrained/<kind>-partial-<id>, replacing an earlier ship of it: the same
+    stage command continues it from there on another machine."""
     from pake.artifacts import ArtifactStore
-    from pake.artifacts.store import Artifact, read_manifest, ship
+    from pake.artifacts.store import MANIFEST, Artifact, partial_ship_name, read_manifest, ship, ship_partial
 
     store = ArtifactStore(o.artifacts_root(artifacts_dir))
     path = store.resolve(ref)
-    copied = ship(Artifact(path, read_manifest(path)), to, with_training)
-    size = sum(f.stat().st_size for f in copied.path.rglob("*") if f.is_file())
-    out.print(f"shipped {copied.kind}/{copied.id} to {copied.path} ({size / 2**20:.1f} MiB)", soft_wrap=True)
+    if path.is_dir() and not (path / MANIFEST).exists():
+        if with_training:
+            raise PakeError("--with-training: a partial run ships with its training state anyway")
+        run = ship_partial(path, to)
+        what = f"the partial {partial_ship_name(run.kind, run.id)}"
+    else:
+        copied = ship(Artifact(path, read_manifest(path)), to, with_training)
+        what = f"{copied.kind}/{copied.id}"
+    size = sum(f.stat().st_size for f in to.rglob("*") if f.is_file())
+    out.print(f"shipped {what} to {to} ({size / 2**20:.1f} MiB)", soft_wrap=True)

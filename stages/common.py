@@ -17,7 +17,7 @@ from rich.table import Table
 
 from pake.artifacts import Artifact, ArtifactBuilder, ArtifactStore, artifact_id
 from pake.artifacts.atomic import swap_dir
-from pake.artifacts.store import MANIFEST
+from pake.artifacts.store import MANIFEST, partial_ship_name
 from pake.config import check_seed, id_dict, resolve, to_dict
 from pake.errors import PakeError
 from pake.robot import RobotSpec, load_spec
@@ -198,7 +198,7 @@ class StageRun:
         so a long training continues across machines and interruptions; ``--no-shipped`` ignores it."""
         if not self.opts.shipped:
             return None
-        name = f"{self.kind}-partial-{self.id}"
+        name = partial_ship_name(self.kind, self.id)
         for root in self.store.shipped_dirs():
             if (root / name).is_dir():
                 return root / name

@@ -289,6 +289,30 @@ def test_a_plain_rerun_continues_the_step_counter_and_curriculum(tmp_path, monke
     assert "resuming from step 128" in (art.path / "log.txt").read_text()
 
 
+def test_a_shipped_partial_run_continues_in_another_store(tmp_path, monkeypatch, capsys):
+    """``pake artifacts ship <partial dir> --to <store>/pretrained/llc-partial-<id>`` (without tb/,
+    and only under that name); the same command in that store, whose own partial directory is
+    empty, continues the run from its checkpoint instead of starting over."""
+    partial = interrupted_run(tmp_path / "a", monkeypatch)
+    run_id = json.loads((partial / "run.json").read_text())["id"]
+    other = tmp_path / "b"
+    code, _, err = run_main(monkeypatch, capsys, "artifacts", "ship", partial, "--to", other / "pretrained" / "llc-x")
+    assert code == 1 and error_line(err, "--to", f"ships as llc-partial-{run_id}")
+    (tmp_path / "empty").mkdir()
+    code, _, err = run_main(monkeypatch, capsys, "artifacts", "ship", tmp_path / "empty", "--to", other / "x")
+    assert code == 1 and error_line(err, "empty", "neither an artifact nor a partial run")
+    dest = other / "pretrained" / f"llc-partial-{run_id}"
+    for _ in range(2):  # a second ship replaces the first
+        code, out, _ = run_main(monkeypatch, capsys, "artifacts", "ship", partial, "--to", dest)
+        assert code == 0 and "shipped the partial" in out
+    assert (dest / "checkpoint" / "state.json").is_file() and not (dest / "tb").exists()
+    assert not list(other.glob("pretrained/.*"))  # nothing left beside it
+    art = train_llc.run(opts(other, *THREE))
+    log = (art.path / "log.txt").read_text()
+    assert "continuing the run shipped in" in log and "resuming from step 128" in log
+    assert art.metrics["env_steps"] == 384 and art.metrics["curriculum_level"] == 3
+
+
 def test_eval_llc_evaluates_a_partial_runs_checkpoint_under_its_config(tmp_path, monkeypatch):
     """A running (here: interrupted) training's partial directory describes itself in run.json;
     eval-llc runs its latest checkpoint under that config, and the commit drops run.json."""

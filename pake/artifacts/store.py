@@ -209,6 +209,61 @@ def ship(art: Artifact, dest: Path, with_training: bool = False) -> Artifact:
     return Artifact(dest, copied.manifest)
 
 
+SHIP_TRIES = 3  # copies of a partial run that a running training may change under the copy
+
+
+def partial_ship_name(kind: str, art_id: str) -> str:
+    """The directory name under which a stage finds a shipped partial run of its id."""
+    return f"{kind}-partial-{art_id}"
+
+
+def ship_partial(src: Path, dest: Path) -> PartialRun:
+    """A copy of the partial run ``src`` (a partial directory that :data:`PARTIAL_RUN` describes)
+    at ``dest``, which must be named :func:`partial_ship_name`: rerunning the stage's command
+    where it is shipped continues the run (``pake artifacts ship``). Its TensorBoard logs and the
+    temporaries of a swap are left out. The run may be training: the copy is taken again while a
+    file changed under it (a checkpoint swapped mid-copy), up to :data:`SHIP_TRIES` times. An
+    earlier ship of the same run at ``dest`` is replaced in one swap."""
+    try:
+        kind = json.loads((src / PARTIAL_RUN).read_text())["kind"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise PakeError(f"{src}: neither an artifact nor a partial run (no readable {PARTIAL_RUN})") from None
+    run = read_partial_run(src, str(kind), str(src))
+    if dest.name != (want := partial_ship_name(run.kind, run.id)):
+        raise PakeError(f"--to {dest}: a partial {run.kind} run ships as {want}, the name stages look for")
+    tmp = dest.with_name(f".ship-{dest.name}")
+    try:
+        for _ in range(SHIP_TRIES):
+            shutil.rmtree(tmp, ignore_errors=True)
+            before = _run_files(src)
+            for rel in before:
+                (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+                try:
+                    shutil.copy2(src / rel, tmp / rel)
+                except FileNotFoundError:
+                    break  # swapped away meanwhile: copy again
+            if _run_files(src) == before:
+                swap_dir(tmp, dest)
+                return PartialRun(dest, run.kind, run.id, run.config, run.robot)
+        raise PakeError(f"{src}: its files kept changing while copied ({SHIP_TRIES} tries); ship it again")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _run_files(root: Path) -> dict[str, tuple[int, int]]:
+    """A partial run's files to ship (relative path → size, mtime): not its TensorBoard logs, nor
+    the directories being written before a swap (``*.tmp``) or set aside by one and the atomic
+    writes' temporaries (hidden names)."""
+    files = {}
+    for f in sorted(root.rglob("*")):
+        rel = f.relative_to(root)
+        transient = any(part.startswith(".") or part.endswith(".tmp") for part in rel.parts)
+        if f.is_file() and rel.parts[0] != TENSORBOARD_DIR and not transient:
+            st = f.stat()
+            files[rel.as_posix()] = (st.st_size, st.st_mtime_ns)
+    return files
+
+
 def read_manifest(path: Path) -> dict:
     """The manifest of an artifact directory, or a PakeError saying why it is not one: missing,
     not JSON, malformed (pake/artifacts/manifest_schema.py) or of another schema."""
