@@ -224,11 +224,9 @@ def ship_partial(src: Path, dest: Path) -> PartialRun:
     temporaries of a swap are left out. The run may be training: the copy is taken again while a
     file changed under it (a checkpoint swapped mid-copy), up to :data:`SHIP_TRIES` times. An
     earlier ship of the same run at ``dest`` is replaced in one swap."""
-    try:
-        kind = json.loads((src / PARTIAL_RUN).read_text())["kind"]
-    except (OSError, ValueError, KeyError, TypeError):
-        raise PakeError(f"{src}: neither an artifact nor a partial run (no readable {PARTIAL_RUN})") from None
-    run = read_partial_run(src, str(kind), str(src))
+    if not (src / PARTIAL_RUN).is_file():
+        raise PakeError(f"{src}: neither an artifact nor a partial run (no {PARTIAL_RUN})")
+    run = read_partial_run(src, None, str(src))
     if dest.name != (want := partial_ship_name(run.kind, run.id)):
         raise PakeError(f"--to {dest}: a partial {run.kind} run ships as {want}, the name stages look for")
     tmp = dest.with_name(f".ship-{dest.name}")
@@ -469,17 +467,17 @@ class PartialRun:
     robot: dict | None = None  # the robot it trains on (robot_record); None: a run described before it was recorded
 
 
-def read_partial_run(path: Path, kind: str, flag: str) -> PartialRun:
+def read_partial_run(path: Path, kind: str | None, flag: str) -> PartialRun:
     """The partial directory ``path``'s description (JSON only: reading it runs nothing), refused
-    in one line naming ``flag`` unless it describes a build of ``kind``."""
+    in one line naming ``flag`` unless it describes a build of ``kind`` (None: of any kind)."""
     try:
         run = json.loads((Path(path) / PARTIAL_RUN).read_text())
         found, art_id, config, robot = run["kind"], run["id"], run["config"], run.get("robot")
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise PakeError(f"{flag} {path}: not a readable partial run ({PARTIAL_RUN}: {exc})") from None
-    if found != kind or not isinstance(config, dict):
+    if (kind is not None and found != kind) or not isinstance(config, dict):
         raise PakeError(f"{flag} {path}: a partial {found} run, expected {kind}")
-    return PartialRun(Path(path), kind, str(art_id), config, robot if isinstance(robot, dict) else None)
+    return PartialRun(Path(path), str(found), str(art_id), config, robot if isinstance(robot, dict) else None)
 
 
 class ArtifactBuilder:

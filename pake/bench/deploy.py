@@ -23,7 +23,7 @@ import torch
 
 from pake.bench.report import result
 from pake.deploy.export import HLC_DIR, LLC_DIR, Stack, export, load_stack, random_inputs
-from pake.deploy.search_graph import feeds_of, search_graphs
+from pake.deploy.search_graph import RefineGraph, search_graphs
 from pake.hlc.env import latent_from_action
 from pake.llc.env import leg_targets
 from pake.onnx_graph import session
@@ -167,7 +167,8 @@ def _measure(stack: Stack, graph_dir: Path, steps: int, rounds: int) -> dict[str
         feeds["latent_search"] = {"ee_target": poses[:1]}
         if "latent_refine" in search_graphs(stack.search):
             refine = {"ee_target": poses[:1], "previous": z0, "start": z0}
-            feeds["latent_refine"] = feeds_of(session(graph_dir / "latent_refine.onnx"), refine)
+            takes = RefineGraph.io(stack.knf, stack.search)[0]  # no start without glide checks
+            feeds["latent_refine"] = {k: v for k, v in refine.items() if k in takes}
     for name, feed in feeds.items():
         sess = session(graph_dir / f"{name}.onnx")
         _lap(lambda i, sess=sess, feed=feed: sess.run(None, feed), 20)

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from pake.hlc.latent_search import LATENT_MARGIN, LatentSearch
+from pake.hlc.latent_search import LATENT_MARGIN, LatentSearch, torso_cost
 from pake.kinematics.rotations import quat_to_matrix
 from pake.knf.decode import Knf
 from pake.knf.normalize import POSE_DIM
@@ -43,8 +43,6 @@ class _Selection(nn.Module):
     candidates that reach it within the slacks of z = 0 (candidate 0), keep the arm within
     ``max_joint_change`` of z = 0's and whose glide from ``start`` does too; none: z = 0."""
 
-    nominal: torch.Tensor  # buffers: the torso cost's nominal pose and half-ranges
-    half_range: torch.Tensor
     alphas: torch.Tensor
 
     def __init__(self, search: LatentSearch, knf: Knf):
@@ -53,9 +51,7 @@ class _Selection(nn.Module):
         self.decoder, self.chain = KnfDecoderGraph(knf), search.chain
         self.pos_slack, self.ori_slack, self.max_joint_change = cfg.pos_slack, cfg.ori_slack, cfg.max_joint_change
         self.glide_checks = cfg.glide_checks
-        self.register_buffer("nominal", torch.tensor([spec.nominal_base_height, 0.0, 0.0], dtype=torch.float64))
-        half = (spec.ref_high[:N_TORSO] - spec.ref_low[:N_TORSO]) / 2.0
-        self.register_buffer("half_range", torch.as_tensor(np.asarray(half, np.float64)))
+        self.spec = spec
         p = cfg.glide_points
         self.register_buffer("alphas", torch.arange(1, p + 1, dtype=torch.float32) / (p + 1))
 
@@ -79,7 +75,7 @@ class _Selection(nn.Module):
         arm0 = refs[:, :1, N_TORSO:]
         holds = (pos <= pos[:, :1] + self.pos_slack) & self._turns_within(torch.clamp((trace - 1.0) / 2.0, -1.0, 1.0))
         holds = holds & (_arm_change(refs[..., N_TORSO:], arm0) <= self.max_joint_change)
-        torso = ((refs[..., :N_TORSO].double() - self.nominal) / self.half_range).square().sum(dim=-1)
+        torso = torso_cost(refs.double(), self.spec)
         cost = torch.where(holds, torso, torch.full_like(torso, float("inf")))
         m = min(self.glide_checks, k)
         best_cost, best = torch.topk(cost, m, dim=1, largest=False, sorted=True)

@@ -100,12 +100,15 @@ class LatentSearchConfig:
         ranges.positive(f"{key}.refine_std", self.refine_std)
 
 
-def torso_cost(refs: np.ndarray, spec: RobotSpec) -> np.ndarray:
-    """Σ ((x − x_nominal) / half-range)² over the reference's torso (h, roll, pitch): nominal is the
+def torso_cost(refs, spec: RobotSpec):
+    """Σ ((x − x_nominal) / half-range)² over the reference's torso (h, roll, pitch), of a NumPy array
+    or a float64 torch tensor (the exported search, pake/deploy/search_graph.py): nominal is the
     spec's base height and level; half-ranges are the partial reference's (robot_description/)."""
-    nominal = np.array([spec.nominal_base_height, 0.0, 0.0])
-    half = (spec.ref_high[:N_TORSO] - spec.ref_low[:N_TORSO]) / 2.0
-    return np.sum(np.square((refs[..., :N_TORSO] - nominal) / half), axis=-1)
+    nominal: np.ndarray | torch.Tensor = np.array([spec.nominal_base_height, 0.0, 0.0])
+    half: np.ndarray | torch.Tensor = (spec.ref_high[:N_TORSO] - spec.ref_low[:N_TORSO]) / 2.0
+    if isinstance(refs, torch.Tensor):
+        nominal, half = torch.as_tensor(nominal, dtype=refs.dtype), torch.as_tensor(half, dtype=refs.dtype)
+    return (((refs[..., :N_TORSO] - nominal) / half) ** 2).sum(-1)
 
 
 def follow(z: np.ndarray, target: np.ndarray, dt: float, time_constant: float) -> np.ndarray:
